@@ -89,6 +89,13 @@ class AlgoConfig(_Model):
         default=30.0, gt=0.0, description="ADFQ initial std of every Q-belief (app. E)"
     )
     mu0: float = Field(default=0.0, description="ADFQ initial mean of every Q-belief (app. E)")
+    var_floor: float = Field(
+        default=1e-10,
+        gt=0.0,
+        le=1.0,
+        description="ADFQ variance floor (the author's varth): sigma is clipped to "
+        "sqrt(var_floor) before the update and posterior variances are floored at it",
+    )
     loss_on: Literal["rho", "sigma"] = Field(
         default="rho",
         description="ADFQ second Huber term on rho = -log sigma (published) or on sigma",
@@ -127,6 +134,19 @@ class ActorConfig(_Model):
     transitions_per_message: int = Field(
         default=50, ge=1, le=100_000, description="transitions an actor packs into one message"
     )
+    max_in_flight: int = Field(
+        default=2,
+        ge=1,
+        le=1024,
+        description="transition messages an actor may have sent that replay has not yet "
+        "inserted; at the limit the actor waits (flow control under the rate limiter)",
+    )
+    resend_after_s: float = Field(
+        default=2.0,
+        gt=0.0,
+        description="seconds without an acknowledgement from replay before an actor resends "
+        "its unacknowledged messages (replay drops the duplicates)",
+    )
     apex_eps: bool = Field(
         default=False,
         description="fixed per-actor epsilon eps_i = base^(1 + i*alpha/(N-1)) (Ape-X)",
@@ -147,16 +167,24 @@ class ReplayConfig(_Model):
     priority_eps: float = Field(
         default=1e-6, gt=0.0, description="added to priorities before alpha"
     )
-    min_size: int = Field(
-        default=1000, ge=1, description="transitions held before sampling may start"
+    min_size: int | None = Field(
+        default=None,
+        ge=1,
+        description="transitions inserted before sampling may start; None: "
+        "learner.learning_starts (at least one batch), the inline trainer's warm-up",
     )
-    samples_per_insert: float = Field(
-        default=0.0,
+    samples_per_insert: float | None = Field(
+        default=None,
         ge=0.0,
-        description="target sampled/inserted ratio of the rate limiter; 0 disables",
+        description="target sampled/inserted ratio of the rate limiter; None: "
+        "learner.batch_size / learner.train_freq (the inline schedule); 0 disables",
     )
-    error_window: float = Field(
-        default=1000.0, ge=0.0, description="allowed deviation from samples_per_insert, in samples"
+    error_window: float | None = Field(
+        default=None,
+        ge=0.0,
+        description="allowed deviation from samples_per_insert, in samples; None: room for "
+        "every actor's in-flight messages (samples_per_insert x transitions_per_message x "
+        "max_in_flight x num_actors)",
     )
     snapshot_every_s: float = Field(default=300.0, gt=0.0, description="seconds between snapshots")
     record_transitions_every: int = Field(
@@ -172,10 +200,15 @@ class LearnerConfig(_Model):
     lr: float = Field(default=1e-3, gt=0.0, le=1.0, description="Adam learning rate")
     batch_size: int = Field(default=32, ge=1, le=65_536, description="minibatch size")
     train_freq: int = Field(
-        default=1, ge=1, description="environment steps per learner update (inline)"
+        default=1,
+        ge=1,
+        description="environment steps per learner update (inline and distributed: the "
+        "replay's default samples_per_insert is batch_size / train_freq)",
     )
     learning_starts: int = Field(
-        default=1000, ge=0, description="environment steps before learning"
+        default=1000,
+        ge=0,
+        description="environment steps before learning (distributed: replay's default min_size)",
     )
     target_update: Literal["hard", "soft"] = Field(
         default="hard",
@@ -250,15 +283,52 @@ class RunConfig(_Model):
     evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig, description="evaluator")
     transport: TransportConfig = Field(default_factory=TransportConfig, description="transport")
 
+    def replay_schedule(self) -> ReplayConfig:
+        """The replay section with the learner's schedule filled in where it is None.
+
+        ``min_size`` = ``learning_starts`` (at least one batch), ``samples_per_insert`` =
+        ``batch_size / train_freq``, so a distributed run makes as many updates per env step
+        as the inline trainer; ``error_window`` leaves room for every actor's in-flight
+        messages (at least Reverb's ``2 max(1, spi)`` plus one batch), so actors and learner
+        overlap instead of taking turns.
+        """
+        replay, learner, actor = self.replay, self.learner, self.actor
+        spi = (
+            learner.batch_size / learner.train_freq
+            if replay.samples_per_insert is None
+            else replay.samples_per_insert
+        )
+        min_size = (
+            max(learner.learning_starts, learner.batch_size)
+            if replay.min_size is None
+            else replay.min_size
+        )
+        window = replay.error_window
+        if window is None:
+            in_flight = actor.transitions_per_message * actor.max_in_flight * actor.num_actors
+            window = max(spi * in_flight, 2 * max(1.0, spi) + learner.batch_size)
+        return replay.model_copy(
+            update={"samples_per_insert": spi, "min_size": min_size, "error_window": window}
+        )
+
 
 def _cartpole(stochastic: bool) -> dict[str, Any]:
-    # OpenAI-baselines deepq defaults for CartPole (thesis 5.4.1, appendix E.2).
+    # Thesis 5.4.1 / appendix E.2 with the author's run_mlp.py where the thesis is silent
+    # (specs/reference-settings.md): mu0 = 1, sigma0 = 30, varth 1e-5, epsilon to 0.02.
     return {
         "name": "cartpole" if stochastic else "cartpole-det",
         "env": {"id": "adfq/StochasticCartPole-v0" if stochastic else "adfq/CartPole-v0"},
-        "algo": {"kind": "adfq", "gamma": 0.99, "sigma0": 30.0, "policy": "egreedy"},
+        "algo": {
+            "kind": "adfq",
+            "gamma": 0.99,
+            "mu0": 1.0,
+            "sigma0": 30.0,
+            "var_floor": 1e-5,
+            "policy": "egreedy",
+            "eps_end": 0.02,
+        },
         "net": {"body": "mlp", "hidden": [64]},
-        "replay": {"capacity": 50_000, "min_size": 1000},
+        "replay": {"capacity": 50_000},
         "learner": {
             "lr": 1e-3,
             "batch_size": 32,
@@ -282,7 +352,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env": {"id": "ale:Breakout"},
         "algo": {"kind": "adfq", "gamma": 0.99, "sigma0": 50.0, "policy": "egreedy"},
         "net": {"body": "nature_cnn", "hidden": [256]},
-        "replay": {"capacity": 10_000, "min_size": 10_000, "prioritized": True},
+        "replay": {"capacity": 10_000, "prioritized": True},
         "learner": {
             "lr": 1e-4,
             "batch_size": 32,
@@ -302,7 +372,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env": {"id": "adfq/TargetTracking-v0"},
         "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson"},
         "net": {"body": "mlp", "hidden": [128, 128, 128]},
-        "replay": {"capacity": 1000, "min_size": 64},
+        "replay": {"capacity": 1000},
         "learner": {
             "lr": 1e-3,
             "batch_size": 64,
@@ -316,7 +386,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env": {"id": "adfq/TargetTracking-v1"},
         "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson"},
         "net": {"body": "mlp", "hidden": [256, 256, 256]},
-        "replay": {"capacity": 1000, "min_size": 64},
+        "replay": {"capacity": 1000},
         "learner": {
             "lr": 5e-4,
             "batch_size": 64,
@@ -324,13 +394,33 @@ PRESETS: dict[str, dict[str, Any]] = {
             "learning_starts": 64,
         },
     },
-    # Thesis 7.3: ATTN network (2 convs over a 25x25x5 map, 3 x 512), TS, gamma 0.99, 30k steps.
+    # Thesis 7.3-7.4: the ATTN network (2 convs over a 25x25x5 map, 3 x 512), Thompson
+    # sampling, gamma 0.99, one update per env step, 30 000 steps; the rest from the author's
+    # run_tracking.py (specs/reference-settings.md): prioritized replay (alpha 0.6) of 5 000,
+    # warm-up 500, batch 32, target every 500, lr 1e-3, mu0 = 1, sigma0 = 10, sigma_w^2 = 1.
     "attn": {
         "name": "attn",
         "env": {"id": "adfq/ATTN-v0"},
-        "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson"},
+        "algo": {
+            "kind": "adfq",
+            "gamma": 0.99,
+            "policy": "thompson",
+            "mu0": 1.0,
+            "sigma0": 10.0,
+            "noise_var": 1.0,
+        },
         "net": {"body": "attn", "hidden": [512, 512, 512]},
-        "learner": {"total_steps": 30_000},
+        "replay": {"capacity": 5000, "prioritized": True, "alpha": 0.6},
+        "learner": {
+            "lr": 1e-3,
+            "batch_size": 32,
+            "train_freq": 1,
+            "learning_starts": 500,
+            "target_update_every": 500,
+            "total_steps": 30_000,
+            "publish_every": 1,
+        },
+        "evaluator": {"every_steps": 2000, "episodes": 5, "eps": 0.05},
     },
 }
 

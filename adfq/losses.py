@@ -52,6 +52,9 @@ class ADFQLoss(LossModule):
             ``rho``) so TorchRL's functional target copy and updaters apply.
         gamma: discount factor.
         noise_var: TD-target noise variance sigma_w^2 of the ADFQ update.
+        var_floor: the variance floor (the author's varth): the target network's sigma is
+            clipped to sqrt(var_floor) before the update, whose posterior variance is floored
+            at it.
         loss_on: "rho" (Huber on -log sigma) or "sigma" (Huber on sigma).
         huber_delta: Huber threshold.
 
@@ -86,6 +89,7 @@ class ADFQLoss(LossModule):
         *,
         gamma: float,
         noise_var: float = 0.0,
+        var_floor: float = 1e-10,
         loss_on: str = "rho",
         huber_delta: float = 1.0,
     ) -> None:
@@ -97,7 +101,10 @@ class ADFQLoss(LossModule):
         module = TensorDictModule(value_network, in_keys=["observation"], out_keys=["mu", "rho"])
         self.convert_to_functional(module, "value_network", create_target_params=True)
         self.gamma = gamma
+        if not var_floor > 0:
+            raise ValueError(f"var_floor must be > 0, got {var_floor}")
         self.noise_var = noise_var
+        self.var_floor = var_floor
         self.loss_on = loss_on
         self.huber_delta = huber_delta
         self.use_prioritized_weights = "auto"
@@ -144,7 +151,7 @@ class ADFQLoss(LossModule):
             t_mu, t_rho = self._beliefs(
                 torch.cat([obs, next_obs], dim=0), self.target_value_network_params
             )
-            t_var = torch.exp(-2.0 * t_rho)
+            t_var = torch.exp(-2.0 * t_rho).clamp_min(self.var_floor)
             post_mean, post_var = adfq_update(
                 t_mu[:batch].gather(1, action).squeeze(1),
                 t_var[:batch].gather(1, action).squeeze(1),
@@ -154,6 +161,7 @@ class ADFQLoss(LossModule):
                 self.gamma,
                 terminated,
                 self.noise_var,
+                var_floor=self.var_floor,
             )
             target_rho = -0.5 * torch.log(post_var)
             target_sigma = torch.sqrt(post_var)
@@ -244,6 +252,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             network,
             gamma=algo.gamma,
             noise_var=algo.noise_var,
+            var_floor=algo.var_floor,
             loss_on=algo.loss_on,
             huber_delta=algo.huber_delta,
         )

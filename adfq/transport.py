@@ -88,6 +88,10 @@ class Keys:
         """`adfq/<run>/replay/sample`: replay's queryable; the learner asks for batches."""
         return f"{self.prefix}/replay/sample"
 
+    def replay_acks(self, actor: str) -> str:
+        """`adfq/<run>/replay/acks/<actor>`: replay's insert acknowledgements to one actor."""
+        return f"{self.prefix}/replay/acks/{check_name('actor', actor)}"
+
     @property
     def replay_priorities(self) -> str:
         """`adfq/<run>/replay/priorities`: the learner's priority updates."""

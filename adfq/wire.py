@@ -298,6 +298,26 @@ class NotReady:
 
 
 @dataclass(frozen=True, eq=False)
+class InsertAck:
+    """Replay's acknowledgement to one actor (key `replay/acks/<actor>`): flow control.
+
+    Attributes:
+        actor_id: the actor it answers.
+        incarnation: the actor incarnation the sequence number belongs to.
+        seq: the highest sequence number of that incarnation replay has inserted (or dropped as
+            a duplicate), i.e. everything up to it may leave the actor's outbox; -1 for none.
+        pending: that actor's messages replay holds but the rate limiter has not let in yet.
+    """
+
+    KIND: ClassVar[str] = "insert_ack"
+
+    actor_id: str
+    incarnation: str
+    seq: int
+    pending: int
+
+
+@dataclass(frozen=True, eq=False)
 class PriorityUpdate:
     """New priorities for sampled replay indices (key `replay/priorities`).
 
@@ -354,12 +374,27 @@ class Stats:
 
 
 Message = (
-    TransitionBatch | SampleRequest | SampleReply | NotReady | PriorityUpdate | Weights | Stats
+    TransitionBatch
+    | SampleRequest
+    | SampleReply
+    | NotReady
+    | InsertAck
+    | PriorityUpdate
+    | Weights
+    | Stats
 )
 """Any message this module encodes."""
 
 M = TypeVar(
-    "M", TransitionBatch, SampleRequest, SampleReply, NotReady, PriorityUpdate, Weights, Stats
+    "M",
+    TransitionBatch,
+    SampleRequest,
+    SampleReply,
+    NotReady,
+    InsertAck,
+    PriorityUpdate,
+    Weights,
+    Stats,
 )
 
 _CLASSES: dict[str, type] = {cls.KIND: cls for cls in M.__constraints__}
@@ -682,6 +717,13 @@ def _fields_to_meta(msg: Message) -> dict[str, str]:
         return {"request_id": str(msg.request_id)}
     if isinstance(msg, NotReady):
         return {"request_id": str(msg.request_id), "reason": msg.reason}
+    if isinstance(msg, InsertAck):
+        return {
+            "actor_id": msg.actor_id,
+            "incarnation": msg.incarnation,
+            "seq": str(msg.seq),
+            "pending": str(msg.pending),
+        }
     if isinstance(msg, Weights):
         return {"version": str(msg.version), "learner_step": str(msg.learner_step)}
     if isinstance(msg, Stats):
@@ -735,6 +777,14 @@ def _build(cls: type, meta: dict[str, str], arrays: dict[str, Any]) -> Message:
     if cls is NotReady:
         _take_arrays(arrays, ())
         return NotReady(_meta_int(meta, "request_id"), _meta_str(meta, "reason"))
+    if cls is InsertAck:
+        _take_arrays(arrays, ())
+        return InsertAck(
+            _meta_str(meta, "actor_id"),
+            _meta_str(meta, "incarnation"),
+            _meta_int(meta, "seq"),
+            _meta_int(meta, "pending"),
+        )
     if cls is PriorityUpdate:
         return PriorityUpdate(**_take_arrays(arrays, ("index", "priority")))
     if cls is SampleReply:
@@ -783,6 +833,12 @@ def _validate(msg: Message, obs_shape: tuple[int, ...] | None) -> None:
     elif isinstance(msg, NotReady):
         _check_nonneg("request_id", msg.request_id)
         _check_text("reason", msg.reason)
+    elif isinstance(msg, InsertAck):
+        _check_text("actor_id", msg.actor_id)
+        _check_text("incarnation", msg.incarnation)
+        _check_nonneg("pending", msg.pending)
+        if not isinstance(msg.seq, int) or isinstance(msg.seq, bool) or msg.seq < -1:
+            raise WireError(Problem.VALUE, f"seq must be an integer >= -1 (got {msg.seq!r})")
     elif isinstance(msg, Weights):
         _check_nonneg("version", msg.version)
         _check_nonneg("learner_step", msg.learner_step)

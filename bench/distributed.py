@@ -208,7 +208,7 @@ def encode_batch(data: dict[str, torch.Tensor], run: str, seq: int, env_id: str)
 
 def replay_add_rate(cfg: RunConfig, seconds: float, through_wire: bool) -> Rate:
     """Transitions/s of `ReplayCore.add` in-process (optionally encode -> decode first)."""
-    core = ReplayCore(cfg.replay, seed=cfg.seed)
+    core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
     data = wire.TransitionBatch.from_tensors(
         cartpole_batch(), actor_id="bench", incarnation="1", seq=0, env_id=cfg.env.id
     ).to_tensors()
@@ -228,7 +228,7 @@ def replay_add_rate(cfg: RunConfig, seconds: float, through_wire: bool) -> Rate:
 def learner_inproc_rate(cfg: RunConfig, seconds: float, fill: int) -> Rate:
     """Updates/s of `LearnerCore.update` on `ReplayCore.sample` batches in-process."""
     obs_space, num_actions = env_spaces(cfg)
-    replay = ReplayCore(cfg.replay, seed=cfg.seed)
+    replay = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
     for seq in range(fill // BATCH):
         replay.add(cartpole_batch(seq), "bench", "1", seq)
     torch.manual_seed(cfg.seed)
@@ -326,7 +326,9 @@ class Bench:
         base = {
             "add": replay_add_rate(cfg, b.inproc_s, through_wire=False),
             "wire_add": replay_add_rate(cfg, b.inproc_s, through_wire=True),
-            "learner": learner_inproc_rate(cfg, b.inproc_s, fill=10 * cfg.replay.min_size),
+            "learner": learner_inproc_rate(
+                cfg, b.inproc_s, fill=10 * cfg.replay_schedule().min_size
+            ),
         }
         run_dir = self.root / cfg.name
         write_config(cfg, run_dir)

@@ -125,7 +125,9 @@ def launch(
     steps: Annotated[
         int | None,
         typer.Option(
-            "--steps", min=1, help="stop after this many transitions (default learner.total_steps)"
+            "--steps",
+            min=1,
+            help="transitions of the run: sets learner.total_steps (saved with the run)",
         ),
     ] = None,
     minutes: Annotated[
@@ -138,6 +140,8 @@ def launch(
     overrides = list(overrides or [])
     if env is not None:
         overrides.append(f"env.id={env}")
+    if steps is not None:
+        overrides.append(f"learner.total_steps={steps}")
     if resume:
         if run_dir is None or not (run_dir / "config.toml").exists():
             typer.echo("--resume: needs --run-dir of an existing run (with config.toml)", err=True)

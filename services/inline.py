@@ -93,7 +93,7 @@ def train(
     factory = env_factory or make_env_factory(cfg.env)
     actor = ActorCore(cfg, 0, factory, incarnation=0)
     learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
-    replay = ReplayCore(cfg.replay, seed=derive_seed(cfg.seed, "replay"))
+    replay = ReplayCore(cfg.replay_schedule(), seed=derive_seed(cfg.seed, "replay"))
     evaluator = EvaluatorCore(cfg, factory)
     actor.set_weights(learner.state_dict(), learner.version)
     history = History()

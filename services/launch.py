@@ -32,6 +32,8 @@ from services.runtime import CONFIG_FILE
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
 BACKOFF_START_S = 1.0
 BACKOFF_MAX_S = 30.0
+DRAIN_STALL_S = 15.0
+"""At the end of a budget, how long the learner may make no progress before it is stopped."""
 
 
 @dataclass
@@ -113,6 +115,7 @@ class Launcher:
         self.stats: dict[str, dict[str, Any]] = {}
         self.last_eval: dict[str, Any] = {}
         self.reason = ""
+        self.budget_spent = False
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
         self.endpoint = local_endpoint()
@@ -173,6 +176,7 @@ class Launcher:
         spent = self.budget.spent(inserted)
         if spent:
             self.reason = spent
+            self.budget_spent = True
             self.stop.set()
 
     def _watch_plain(self) -> None:
@@ -234,6 +238,8 @@ class Launcher:
         self.stop.set()
         print(f"[launch] stopping: {self.reason or 'done'}", file=sys.stderr, flush=True)
         for roles in STOP_ORDER:
+            if roles == ("learner",) and self.budget_spent:
+                self._drain_learner()
             group = [c for c in self.children if c.role in roles and c.alive()]
             for child in group:
                 child.proc.send_signal(signal.SIGTERM)
@@ -251,6 +257,42 @@ class Launcher:
         self.session.close()
         summary = self.run_dir / "launch-summary.txt"
         summary.write_text(self.status_line() + "\n")
+
+    def expected_updates(self) -> int | None:
+        """Learner updates the schedule owes for what replay inserted (None: no limiter)."""
+        schedule = self.cfg.replay_schedule()
+        spi = schedule.samples_per_insert or 0.0
+        inserted = int(self.stats.get("replay/0", {}).get("inserted", 0))
+        if spi <= 0:
+            return None
+        owed = (inserted - (schedule.min_size or 0)) * spi / self.cfg.learner.batch_size
+        return max(int(owed), 0)
+
+    def _drain_learner(self) -> None:
+        """After the actors stopped on budget: let the learner make the updates it is owed.
+
+        With the rate limiter on, the learner trails the actors by up to the limiter's window;
+        waiting here makes a distributed run end with the inline trainer's update count.
+        """
+        learner = next(c for c in self.children if c.role == "learner")
+        last_step, last_progress = -1, time.monotonic()
+        while learner.alive():
+            self._collect()
+            stats = self.stats.get("learner/0", {})
+            step = int(stats.get("step", 0))
+            owed = self.expected_updates()
+            if owed is None or step >= owed:
+                return
+            if step > last_step:
+                last_step, last_progress = step, time.monotonic()
+            elif time.monotonic() - last_progress > DRAIN_STALL_S:
+                print(
+                    f"[launch] learner stalled at step {step} of {owed} owed; stopping it",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return
+            time.sleep(0.2)
 
     def status_line(self) -> str:
         replay = self.stats.get("replay/0", {})

@@ -19,6 +19,7 @@ from safetensors.numpy import save as save_numpy
 
 from adfq import wire
 from adfq.wire import (
+    InsertAck,
     NotReady,
     PriorityUpdate,
     Problem,
@@ -90,6 +91,8 @@ def all_messages() -> list[wire.Message]:
         SampleRequest(request_id=2, batch_size=32),
         sample_reply(),
         NotReady(request_id=3, reason="replay holds 10 < min_size 100"),
+        InsertAck(actor_id="1", incarnation="77", seq=-1, pending=0),
+        InsertAck(actor_id="0", incarnation="12", seq=41, pending=3),
         PriorityUpdate(
             index=np.array([1, 5, 7], dtype=np.int64),
             priority=np.array([0.0, 1.5, 3.25], dtype=np.float32),
@@ -380,3 +383,14 @@ def test_batch_dicts_convert_both_ways() -> None:
     with pytest.raises(WireError) as info:
         TransitionBatch.from_tensors({}, actor_id="a", incarnation="i", seq=0, env_id="e")
     assert info.value.kind is Problem.MISSING
+
+
+def test_insert_ack_rejects_a_sequence_below_minus_one():
+    ok = wire.encode(InsertAck("0", "5", 3, 0), RUN)
+    assert wire.decode(ok, InsertAck, RUN).seq == 3
+    with pytest.raises(WireError) as err:
+        wire.encode(InsertAck("0", "5", -2, 0), RUN)
+    assert err.value.kind is Problem.VALUE
+    fields = {"actor_id": "0", "incarnation": "5", "pending": "0"}
+    expect(Problem.METADATA, craft("insert_ack", {}, seq="x", **fields), InsertAck)
+    expect(Problem.VALUE, craft("insert_ack", {}, seq="-7", **fields), InsertAck)

@@ -5,19 +5,27 @@ adopts the newest version if one is waiting and never blocks on it. Before the f
 version the actor asks the learner's latest-weights queryable (a late joiner catches up at
 once). Transition batches (about 50 transitions, stamped with actor id, incarnation,
 sequence number and weights version) go to `transitions/<actor>` with BLOCK congestion
-control, so a replay that cannot keep up slows the actor instead of losing data. Episode
-returns go to the actor's stats and its MCAP recording. Crash-only: killing it loses at
-most the transitions not yet sent, which replay sees as a sequence gap.
+control. Flow control: at most `actor.max_in_flight` of them may wait for replay's
+acknowledgement on `replay/acks/<actor>` (`services.actor.outbox`); at the limit the actor
+stops stepping until replay takes one, so the replay's rate limiter paces the actors and
+nothing is dropped. Unacknowledged batches are resent after `actor.resend_after_s` of
+silence. Episode returns go to the actor's stats and its MCAP recording. Crash-only: killing
+it loses at most the transitions not yet acknowledged, which replay sees as a sequence gap.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from adfq import wire
 from adfq.transport import TRANSITIONS, WEIGHTS, QueryError, declare_publisher, get_one, subscribe
 from services.actor.core import ActorCore
+from services.actor.outbox import Outbox
 from services.runtime import Endpoints, ServiceShell, run_service
+
+FLUSH_WAIT_S = 3.0
+"""On stop, how long the actor waits for replay to acknowledge its last batches."""
 
 
 class ActorService:
@@ -34,8 +42,16 @@ class ActorService:
         self.transitions_pub = shell.own(
             declare_publisher(shell.session, keys.transitions(self.actor_key), TRANSITIONS)
         )
+        self.acks_in = shell.own(
+            subscribe(shell.session, keys.replay_acks(self.actor_key), capacity=256)
+        )
+        actor_cfg = shell.cfg.actor
+        self.outbox = Outbox(
+            str(self.core.incarnation), actor_cfg.max_in_flight, actor_cfg.resend_after_s
+        )
         self.swaps = 0
         self.sent_batches = 0
+        self.waited_s = 0.0
 
     def _adopt(self, data: bytes) -> None:
         msg = self.shell.decode(data, wire.Weights, "weights")
@@ -74,21 +90,56 @@ class ActorService:
             sample = self.weights_in.recv(timeout=0)
             if sample is not None:
                 self._adopt(sample.payload.to_bytes())
-            message = self.core.step()
-            if message is not None:
-                self._send(message)
-            for episode in self.core.pop_episodes():
-                shell.recorder.episode({"actor": self.actor_key, **episode})
+            self._read_acks(timeout=0)
+            if self.outbox.full:
+                self._wait_for_room()
+            else:
+                message = self.core.step()
+                if message is not None:
+                    self._send(message)
+                for episode in self.core.pop_episodes():
+                    shell.recorder.episode({"actor": self.actor_key, **episode})
             if shell.stats_due():
                 self._publish_stats()
         message = self.core.flush()
         if message is not None and self.core.version >= 0:
             self._send(message)
+        deadline = time.monotonic() + FLUSH_WAIT_S
+        while len(self.outbox) and time.monotonic() < deadline:
+            self._read_acks(timeout=0.05)
+            self._resend_if_due()
         self._publish_stats()
+
+    def _read_acks(self, timeout: float) -> None:
+        sample = self.acks_in.recv(timeout=timeout)
+        while sample is not None:
+            ack = self.shell.decode(sample.payload.to_bytes(), wire.InsertAck, "acks")
+            if ack is not None and ack.actor_id == self.actor_key:
+                self.outbox.acknowledge(ack.incarnation, ack.seq, ack.pending, time.monotonic())
+            sample = self.acks_in.recv(timeout=0)
+
+    def _wait_for_room(self) -> None:
+        """Block (briefly) on replay's acknowledgements; resend when replay went silent."""
+        start = time.monotonic()
+        self._read_acks(timeout=0.05)
+        self._resend_if_due()
+        self.waited_s += time.monotonic() - start
+
+    def _resend_if_due(self) -> None:
+        for payload in self.outbox.due_for_resend(time.monotonic()):
+            self.transitions_pub.put(payload)
 
     def _publish_stats(self) -> None:
         self.shell.publish_stats(
-            {**self.core.stats(), "swaps": self.swaps, "sent_batches": self.sent_batches}
+            {
+                **self.core.stats(),
+                "swaps": self.swaps,
+                "sent_batches": self.sent_batches,
+                "in_flight": len(self.outbox),
+                "acked_seq": self.outbox.acked_seq,
+                "resent_batches": self.outbox.resent,
+                "waited_s": round(self.waited_s, 2),
+            }
         )
 
     def _send(self, message) -> None:
@@ -99,7 +150,9 @@ class ActorService:
             seq=message.seq,
             env_id=self.shell.cfg.env.id,
         )
-        self.transitions_pub.put(wire.encode(batch, self.shell.run))
+        payload = wire.encode(batch, self.shell.run)
+        self.transitions_pub.put(payload)
+        self.outbox.sent(message.seq, payload, time.monotonic())
         self.sent_batches += 1
 
 

@@ -72,7 +72,10 @@ class ReplayCore:
     """TorchRL replay with rate limiting, per-actor sequence accounting and snapshots.
 
     Args:
-        cfg: the ``replay`` section of the run config.
+        cfg: the ``replay`` section of the run config; a run passes
+            ``RunConfig.replay_schedule()`` (the learner's schedule filled in). Fields left None
+            here mean: ``min_size`` 1, ``samples_per_insert`` 0 (no limiter), ``error_window``
+            ``2 max(1, spi)``.
         seed: seed of the sampler's generator (same seed and same calls -> same samples).
 
     Raises:
@@ -81,13 +84,24 @@ class ReplayCore:
     """
 
     def __init__(self, cfg: ReplayConfig, *, seed: int = 0) -> None:
-        spi = cfg.samples_per_insert
-        if spi > 0 and cfg.error_window < 2 * max(1.0, spi):
+        spi = cfg.samples_per_insert or 0.0
+        window = 2 * max(1.0, spi) if cfg.error_window is None else cfg.error_window
+        if spi > 0 and window < 2 * max(1.0, spi):
             raise ValueError(
                 f"replay.error_window: must be >= 2*max(1, samples_per_insert) = "
-                f"{2 * max(1.0, spi)} (got {cfg.error_window})"
+                f"{2 * max(1.0, spi)} (got {window})"
             )
+        cfg = cfg.model_copy(
+            update={
+                "samples_per_insert": spi,
+                "error_window": window,
+                "min_size": cfg.min_size or 1,
+            }
+        )
         self.cfg = cfg
+        self.min_size: int = cfg.min_size or 1
+        self.samples_per_insert: float = spi
+        self.error_window: float = window
         self._seed = seed
         self._reset()
 
@@ -118,20 +132,20 @@ class ReplayCore:
 
     def can_sample(self, num_samples: int = 1) -> bool:
         """Whether ``num_samples`` items may be sampled now (min size, then the ratio window)."""
-        if len(self) < self.cfg.min_size or self.inserted < self.cfg.min_size:
+        if len(self) < self.min_size or self.inserted < self.min_size:
             return False
-        spi = self.cfg.samples_per_insert
+        spi = self.samples_per_insert
         if spi <= 0:
             return True
-        min_diff = spi * self.cfg.min_size - self.cfg.error_window
+        min_diff = spi * self.min_size - self.error_window
         return self.inserted * spi - (self.sampled + num_samples) >= min_diff
 
     def can_insert(self, num_inserts: int = 1) -> bool:
         """Whether ``num_inserts`` items may be inserted now without running ahead of sampling."""
-        spi = self.cfg.samples_per_insert
-        if spi <= 0 or self.inserted + num_inserts <= self.cfg.min_size:
+        spi = self.samples_per_insert
+        if spi <= 0 or self.inserted + num_inserts <= self.min_size:
             return True
-        max_diff = spi * self.cfg.min_size + self.cfg.error_window
+        max_diff = spi * self.min_size + self.error_window
         return (self.inserted + num_inserts) * spi - self.sampled <= max_diff
 
     # ---- insert ---------------------------------------------------------------------------

@@ -2,10 +2,18 @@
 
 One thread owns the core, so it needs no locks: each turn of the loop drains the
 transition batches waiting on `transitions/*` and inserts them while the samples-per-insert
-rate limiter allows (held-back batches wait in a bounded queue; a replay slower than the
-actors slows them through BLOCK congestion control), answers the learner's sample queries
-on `replay/sample` (a batch and its indices, or `NotReady` with the reason), and applies
-priority updates. Snapshots are copied in the loop and written by a background thread, so
+rate limiter allows, answers the learner's sample queries on `replay/sample` (a batch and its
+indices, or `NotReady` with the reason), and applies priority updates.
+
+Flow control (Reverb's blocking insert): each inserted batch is acknowledged to its actor on
+`replay/acks/<actor>` (an `InsertAck` with the highest sequence number taken); an actor keeps
+at most `actor.max_in_flight` unacknowledged messages, so while the limiter holds batches back
+the actors wait instead of their batches being dropped. Held batches queue here (at most
+`HOLD_FACTOR x max_in_flight` per actor, a bound only a misbehaving actor reaches); every
+`ACK_HEARTBEAT_S` the latest acks are repeated, so an actor tells a replay that holds its
+batches from one that is gone (it resends after `actor.resend_after_s` of silence).
+
+Snapshots are copied in the loop and written by a background thread, so
 sampling pauses only for the copy; the latest snapshot is restored on start and a final
 one is written on SIGTERM.
 """
@@ -14,17 +22,21 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from pathlib import Path
 
+import zenoh
+
 from adfq import wire
-from adfq.transport import answer, queryable, subscribe
+from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
 SNAPSHOT_NAME = "replay.safetensors"
-MAX_PENDING = 64
-"""Transition batches held while the rate limiter refuses inserts (then the oldest drop)."""
+HOLD_FACTOR = 4
+"""Per actor, replay holds at most this many times `actor.max_in_flight` batches."""
+ACK_HEARTBEAT_S = 0.5
+"""Seconds between repeats of every actor's latest acknowledgement."""
 
 
 def snapshot_path(run_dir: Path) -> Path:
@@ -38,7 +50,7 @@ class ReplayService:
     def __init__(self, shell: ServiceShell) -> None:
         self.shell = shell
         cfg = shell.cfg
-        self.core = ReplayCore(cfg.replay, seed=cfg.seed)
+        self.core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
         self.snapshot_file = snapshot_path(shell.run_dir)
         if self.snapshot_file.exists():
             self.core.restore(self.snapshot_file)
@@ -48,7 +60,14 @@ class ReplayService:
         self.priorities = shell.own(subscribe(shell.session, keys.replay_priorities, capacity=256))
         self.queries = shell.own(queryable(shell.session, keys.replay_sample, capacity=16))
         self._pending: deque[wire.TransitionBatch] = deque()
-        self.dropped = 0
+        self._held: Counter[str] = Counter()
+        self._hold_limit = HOLD_FACTOR * cfg.actor.max_in_flight
+        self.budget = cfg.learner.total_steps
+        self.dropped_over_window = 0
+        self._acks: dict[str, tuple[str, int]] = {}
+        self._ack_due: set[str] = set()
+        self._ack_pubs: dict[str, zenoh.Publisher] = {}
+        self._last_heartbeat = 0.0
         self._writer: threading.Thread | None = None
         self._last_snapshot = time.monotonic()
         self._rates = _Rates()
@@ -58,6 +77,7 @@ class ReplayService:
         shell = self.shell
         while not shell.stop.is_set():
             busy = self._insert() + self._answer() + self._prioritise()
+            self._send_acks()
             if time.monotonic() - self._last_snapshot >= shell.cfg.replay.snapshot_every_s:
                 self._snapshot(background=True)
             if shell.stats_due():
@@ -69,7 +89,11 @@ class ReplayService:
 
     def _publish_stats(self) -> None:
         stats = self.core.stats()
-        held = {"pending_batches": len(self._pending), "dropped_by_limiter": self.dropped}
+        held = {
+            "budget": self.budget,
+            "pending_batches": len(self._pending),
+            "dropped_over_window": self.dropped_over_window,
+        }
         self.shell.publish_stats({**stats, **self._rates.update(stats), **held})
 
     def _insert(self) -> int:
@@ -77,8 +101,11 @@ class ReplayService:
 
         Draining never waits on the limiter: a full channel would block Zenoh's receive
         threads, which also carry the learner's sample queries, and the limiter waits on those
-        samples (a deadlock). Batches the limiter holds back wait in `_pending`; beyond
-        `MAX_PENDING` the oldest is dropped and counted in the stats.
+        samples (a deadlock). Held batches wait in `_pending`, bounded per actor by flow
+        control; a batch goes in when the limiter has room for its first transition, so a
+        message larger than the limiter's window still gets in. Once the run's budget
+        (`learner.total_steps` transitions) is inserted, nothing more is taken: the actors
+        wait, and the run ends within one message of its budget.
         """
         count = 0
         for sample in self.transitions.drain(limit=64):
@@ -86,20 +113,59 @@ class ReplayService:
             batch = self.shell.decode(
                 sample.payload.to_bytes(), wire.TransitionBatch, str(sample.key_expr)
             )
-            if batch is not None:
-                self._pending.append(batch)
-        while len(self._pending) > MAX_PENDING:
-            self._pending.popleft()
-            self.dropped += 1
-        while self._pending and self.core.can_insert(len(self._pending[0])):
+            if batch is None:
+                continue
+            if self._held[batch.actor_id] >= self._hold_limit:
+                self.dropped_over_window += 1
+                continue
+            self._held[batch.actor_id] += 1
+            self._pending.append(batch)
+        while self._pending and self.core.inserted < self.budget and self.core.can_insert(1):
             batch = self._pending.popleft()
+            self._held[batch.actor_id] -= 1
             try:
                 self.core.add(batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq)
             except ValueError as err:
                 self.shell.rejects.reject(wire.WireError(wire.Problem.SHAPE, str(err)))
-                continue
-            self.shell.recorder.transitions(batch)
+            else:
+                self.shell.recorder.transitions(batch)
+            self._taken(batch)
         return count
+
+    def _taken(self, batch: wire.TransitionBatch) -> None:
+        """Note that `batch` left the queue (inserted, duplicate or rejected): ack it."""
+        acked = self._acks.get(batch.actor_id)
+        if acked is None or acked[0] != batch.incarnation or batch.seq > acked[1]:
+            self._acks[batch.actor_id] = (batch.incarnation, batch.seq)
+        self._ack_due.add(batch.actor_id)
+
+    def _send_acks(self) -> None:
+        """Acknowledge what was taken this turn; repeat every ack on the heartbeat."""
+        now = time.monotonic()
+        if now - self._last_heartbeat >= ACK_HEARTBEAT_S:
+            self._last_heartbeat = now
+            self._ack_due.update(self._acks)
+        for actor in self._ack_due:
+            incarnation, seq = self._acks[actor]
+            ack = wire.InsertAck(actor, incarnation, seq, max(self._held[actor], 0))
+            publisher = self._ack_publisher(actor)
+            if publisher is not None:
+                publisher.put(wire.encode(ack, self.shell.run))
+        self._ack_due.clear()
+
+    def _ack_publisher(self, actor: str) -> zenoh.Publisher | None:
+        publisher = self._ack_pubs.get(actor)
+        if publisher is None:
+            try:
+                key = self.shell.keys.replay_acks(actor)
+            except ValueError as err:  # an actor id that is no key chunk gets no acks
+                self.shell.log.warning("no acks for actor %r: %s", actor, err)
+                self._acks.pop(actor, None)
+                return None
+            publisher = self._ack_pubs[actor] = self.shell.own(
+                declare_publisher(self.shell.session, key, CONTROL)
+            )
+        return publisher
 
     def _answer(self) -> int:
         count = 0
@@ -111,11 +177,11 @@ class ReplayService:
             if request is None:
                 answer(query, key, None, error="malformed sample request")
                 continue
-            size = len(self.core)
+            size, min_size = len(self.core), self.core.min_size
             if not self.core.can_sample(request.batch_size):
                 reason = (
-                    f"replay holds {size} < min_size {self.shell.cfg.replay.min_size}"
-                    if size < self.shell.cfg.replay.min_size
+                    f"replay holds {size} < min_size {min_size}"
+                    if size < min_size
                     else "rate limiter: the learner is ahead of the actors"
                 )
                 reply: wire.Message = wire.NotReady(request.request_id, reason)

@@ -67,9 +67,36 @@ def test_cartpole_preset_is_the_thesis_setup():
     assert cfg.env.id == "adfq/StochasticCartPole-v0"
     assert (cfg.learner.lr, cfg.learner.batch_size, cfg.replay.capacity) == (1e-3, 32, 50_000)
     assert (cfg.learner.learning_starts, cfg.learner.target_update_every) == (1000, 500)
-    assert (cfg.algo.sigma0, cfg.net.hidden, cfg.algo.eps_end) == (30.0, [64], 0.01)
+    assert (cfg.algo.sigma0, cfg.net.hidden, cfg.algo.eps_end) == (30.0, [64], 0.02)
+    assert (cfg.algo.mu0, cfg.algo.var_floor) == (1.0, 1e-5)  # the author's run_mlp.py
+    assert (cfg.evaluator.every_steps, cfg.evaluator.eps) == (2000, 0.05)
     with pytest.raises(ValueError, match="unknown preset"):
         preset("nope")
+
+
+def test_attn_preset_is_the_authors_tracking_setup():
+    cfg = preset("attn")
+    assert (cfg.env.id, cfg.algo.policy, cfg.algo.gamma) == ("adfq/ATTN-v0", "thompson", 0.99)
+    assert (cfg.learner.train_freq, cfg.learner.total_steps) == (1, 30_000)
+    assert (cfg.replay.prioritized, cfg.replay.alpha, cfg.replay.capacity) == (True, 0.6, 5000)
+    assert (cfg.learner.learning_starts, cfg.learner.target_update_every) == (500, 500)
+    assert (cfg.learner.batch_size, cfg.learner.lr) == (32, 1e-3)
+    assert (cfg.algo.mu0, cfg.algo.sigma0, cfg.algo.noise_var) == (1.0, 10.0, 1.0)
+
+
+def test_replay_schedule_follows_the_learner():
+    """Distributed default: min_size = learning_starts, spi = batch / train_freq."""
+    cfg = load_config(None, ["learner.train_freq=4", "learner.batch_size=64"], base="cartpole")
+    schedule = cfg.replay_schedule()
+    assert (schedule.min_size, schedule.samples_per_insert) == (1000, 16.0)
+    in_flight = cfg.actor.transitions_per_message * cfg.actor.max_in_flight
+    assert schedule.error_window == 16.0 * in_flight * cfg.actor.num_actors
+    warm = load_config(None, ["learner.learning_starts=0"], base="cartpole").replay_schedule()
+    assert warm.min_size == 32  # never sample before one batch is in
+    explicit = load_config(
+        None, ["replay.samples_per_insert=0", "replay.min_size=7", "replay.error_window=99"]
+    ).replay_schedule()
+    assert (explicit.samples_per_insert, explicit.min_size, explicit.error_window) == (0, 7, 99)
 
 
 def test_derive_seed_separates_streams():

@@ -176,3 +176,30 @@ def test_target_updaters():
         net.head.bias.add_(4.0)
     soft.step()
     assert torch.allclose(target[key], old + 1.0)
+
+
+def test_var_floor_clips_the_target_sigma_and_the_posterior():
+    """algo.var_floor (the author's varth): sigma is clipped before the update, var floored."""
+    tiny = ["algo.sigma0=1e-6"]  # every belief starts far below the floor
+    _, _, free, _ = _setup(extra=tiny)
+    _, _, floored, _ = _setup(extra=[*tiny, "algo.var_floor=1e-2"])
+    assert floored.var_floor == 1e-2
+    batch = _batch(3)
+    low = free(transition_tensordict(batch))["target_sigma_mean"]
+    high = floored(transition_tensordict(batch))["target_sigma_mean"]
+    assert float(low) < 1e-3 and float(high) >= 0.1 - 1e-6
+    batch["terminated"][:] = False
+    post_mean, post_var = adfq_update(
+        torch.ones(B),
+        torch.full((B,), 1e-2),
+        torch.ones(B, A),
+        torch.full((B, A), 1e-2),
+        batch["reward"],
+        0.99,
+        batch["terminated"],
+        0.0,
+        var_floor=1e-2,
+    )
+    out = floored(transition_tensordict(batch))
+    assert torch.allclose(out["target_mean"], post_mean.mean(), atol=1e-5)
+    assert torch.allclose(out["target_sigma_mean"], post_var.sqrt().mean(), atol=1e-5)

@@ -169,28 +169,27 @@ def test_crashed_services_are_restarted_and_resume(tmp_path):
         assert proc.wait(timeout=120) == 0
 
 
-def test_rate_limited_run_keeps_samples_per_insert_and_never_deadlocks(tmp_path):
-    """samples_per_insert = 32: one learner update per inserted transition, within the window."""
+def test_flow_control_paces_actors_to_the_learner_and_drops_nothing(tmp_path):
+    """The default schedule (batch 32 / train_freq 1): one update per inserted transition.
+
+    The limiter holds the actors back (they wait on acknowledgements), nothing is dropped or
+    lost, the run inserts exactly its budget and ends with the updates the schedule owes.
+    """
     run_dir = tmp_path / "run"
-    spi, window, min_size = 32, 6400, 500
-    done = _launch(
-        run_dir,
-        "cartpole",
-        "adfq/StochasticCartPole-v0",
-        2500,
-        "--set",
-        f"replay.samples_per_insert={spi}",
-        "--set",
-        f"replay.error_window={window}",
-        "--set",
-        f"replay.min_size={min_size}",
-        "--set",
-        f"learner.learning_starts={min_size}",
-    )
+    budget, min_size = 2500, 200
+    done = _launch(run_dir, "cartpole", "adfq/StochasticCartPole-v0", budget)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "step budget reached" in done.stderr
     replay = stats_records(run_dir, "replay")[-1]
+    assert budget <= replay["inserted"] < budget + 50
+    assert replay["gaps"] == 0 and replay["dropped_over_window"] == 0
+    assert replay["rejected"] == 0
+    spi, window = 32, 32 * 50 * 2 * 2  # replay_schedule(): batch / train_freq, in-flight room
     ahead = replay["inserted"] * spi - replay["sampled"]
-    assert ahead <= spi * min_size + window + spi * 50
-    assert stats_records(run_dir, "learner")[-1]["step"] >= (replay["inserted"] - min_size) // 2
-    assert replay["gaps"] <= replay["dropped_by_limiter"]  # a dropped last batch leaves no gap
+    assert spi * min_size - window - spi <= ahead <= spi * min_size + window + spi * 50
+    owed = (replay["inserted"] - min_size) * spi // 32
+    step = stats_records(run_dir, "learner")[-1]["step"]
+    assert owed <= step <= owed + window // 32 + 2
+    actors = stats_records(run_dir, "actor")
+    assert max(a.get("waited_s", 0) for a in actors) > 0  # the limiter did hold the actors back
+    assert max(a.get("in_flight", 0) for a in actors) <= 2
