@@ -245,6 +245,13 @@ class EvaluatorConfig(_Model):
     )
     episodes: int = Field(default=5, ge=1, le=10_000, description="episodes per evaluation")
     eps: float = Field(default=0.05, ge=0.0, le=1.0, description="epsilon of the evaluation policy")
+    protocol_episodes: int = Field(
+        default=3,
+        ge=0,
+        le=1000,
+        description="chapter-7 envs: episodes per protocol set (in-sight J at q = 0.02, "
+        "navigation discovery on training maps) at each evaluation, greedy; 0: returns only",
+    )
 
 
 class TransportConfig(_Model):

@@ -111,25 +111,43 @@ def _run_service(
         main(run_dir, where)
 
 
+def _launch_overrides(
+    overrides: list[str] | None, env: str | None, steps: int | None
+) -> list[str]:
+    """The `--set` list `launch` resolves its config with (`--env`, `--steps` folded in)."""
+    out = list(overrides or [])
+    if env is not None:
+        out.append(f"env.id={env}")
+    if steps is not None:
+        out.append(f"learner.total_steps={steps}")
+    return out
+
+
+PresetOpt = Annotated[
+    str, typer.Option("--preset", help="base config: attn, cartpole, tracking, atari, ...")
+]
+ActorsOpt = Annotated[int, typer.Option("--actors", min=1, help="actor processes")]
+EnvOpt = Annotated[str | None, typer.Option("--env", help="gymnasium env id")]
+StepsOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--steps",
+        min=1,
+        help="transitions of the run: sets learner.total_steps (saved with the run)",
+    ),
+]
+
+
 @app.command()
 def launch(
-    actors: Annotated[int, typer.Option("--actors", min=1, help="actor processes")] = 2,
-    preset: Annotated[
-        str, typer.Option("--preset", help="base config: attn, cartpole, tracking, atari, ...")
-    ] = DEFAULT_PRESET,
-    env: Annotated[str | None, typer.Option("--env", help="gymnasium env id")] = None,
+    actors: ActorsOpt = 2,
+    preset: PresetOpt = DEFAULT_PRESET,
+    env: EnvOpt = None,
     config: ConfigOpt = None,
     overrides: SetOpt = None,
     run_dir: Annotated[Path | None, typer.Option("--run-dir", help="the run folder")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="continue the run in --run-dir")] = False,
-    steps: Annotated[
-        int | None,
-        typer.Option(
-            "--steps",
-            min=1,
-            help="transitions of the run: sets learner.total_steps (saved with the run)",
-        ),
-    ] = None,
+    steps: StepsOpt = None,
     minutes: Annotated[
         float | None, typer.Option("--minutes", min=0.0, help="stop after this many minutes")
     ] = None,
@@ -137,11 +155,7 @@ def launch(
     """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
     import time
 
-    overrides = list(overrides or [])
-    if env is not None:
-        overrides.append(f"env.id={env}")
-    if steps is not None:
-        overrides.append(f"learner.total_steps={steps}")
+    overrides = _launch_overrides(overrides, env, steps)
     if resume:
         if run_dir is None or not (run_dir / "config.toml").exists():
             typer.echo("--resume: needs --run-dir of an existing run (with config.toml)", err=True)
@@ -262,11 +276,26 @@ def status(
 
 
 @config_app.command("show")
-def config_show(config: ConfigOpt = None, overrides: SetOpt = None) -> None:
-    """Print the resolved run configuration as TOML."""
+def config_show(
+    preset: PresetOpt = DEFAULT_PRESET,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    actors: ActorsOpt = 2,
+    env: EnvOpt = None,
+    steps: StepsOpt = None,
+) -> None:
+    """Print the config `launch` would run with the same options, as TOML."""
     from adfq.config import dump_toml
 
-    typer.echo(dump_toml(_load(config, overrides)))
+    overrides = [*_launch_overrides(overrides, env, steps), f"actor.num_actors={actors}"]
+    cfg = _load(config, overrides, preset=preset)
+    schedule = cfg.replay_schedule()
+    typer.echo(dump_toml(cfg))
+    typer.echo(
+        f"# replay schedule as run (fields left unset follow the learner): min_size = "
+        f"{schedule.min_size}, samples_per_insert = {schedule.samples_per_insert:g}, "
+        f"error_window = {schedule.error_window:g}"
+    )
 
 
 @record_app.command("inspect")

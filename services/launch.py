@@ -294,6 +294,18 @@ class Launcher:
                 return
             time.sleep(0.2)
 
+    def eval_summary(self) -> str:
+        """The last evaluation in a line: return, and the chapter-7 metrics when present."""
+        ev = self.last_eval
+        text = f"return {_fmt(ev.get('return_mean'))} at version {ev.get('version', '-')}"
+        if "insight_J_bar" in ev:
+            text += (
+                f", in-sight J {_fmt(ev.get('insight_J_bar'))}, navigation discovery "
+                f"{_fmt(ev.get('navigation_discovery'))} (collisions "
+                f"{_fmt(ev.get('navigation_collisions'))})"
+            )
+        return text
+
     def status_line(self) -> str:
         replay = self.stats.get("replay/0", {})
         learner = self.stats.get("learner/0", {})
@@ -303,7 +315,7 @@ class Launcher:
             f"replay {replay.get('size', 0)} (inserted {replay.get('inserted', 0)}, gaps "
             f"{replay.get('gaps', 0)}) | learner step {learner.get('step', 0)} version "
             f"{learner.get('version', 0)} loss {_fmt(learner.get('loss'))} | actors "
-            f"{steps_per_s:.0f} steps/s | eval {_fmt(self.last_eval.get('return_mean'))} | "
+            f"{steps_per_s:.0f} steps/s | eval {self.eval_summary()} | "
             f"restarts {sum(c.restarts for c in self.children)}"
         )
 
@@ -318,10 +330,7 @@ class Launcher:
             stats = self.stats.get(child.name, {})
             state = "up" if child.alive() else "restarting" if child.restart_at else "down"
             table.add_row(child.name, state, str(child.restarts), *self._describe(child, stats))
-        table.caption = (
-            f"last eval: return {_fmt(self.last_eval.get('return_mean'))} at version "
-            f"{self.last_eval.get('version', '-')}   {self.reason}"
-        )
+        table.caption = f"last eval: {self.eval_summary()}   {self.reason}"
         return table
 
     def _describe(self, child: Child, s: dict[str, Any]) -> tuple[str, str]:

@@ -7,6 +7,12 @@ mean discounted return actually collected from those states onward (a truncated 
 beyond the time limit is not counted). The episode seeds and the policy's random draws are the
 same at every evaluation, so two evaluations of the same weights give the same numbers.
 
+On the chapter-7 tracking envs it also runs a slice of the section 7.4.3 protocol on fixed
+seeds (``evaluator.protocol_episodes`` per set, greedy on the means): the normalised
+information J-bar of the in-sight set at q = 0.02 and the discovery rate and collision
+attempts of the navigation set on training maps, so a live run shows whether it learns to
+track and to find a target; ``adfq-train reproduce tracking`` runs the whole protocol.
+
 No sockets, no threads; the Zenoh evaluator service wraps it.
 """
 
@@ -23,7 +29,25 @@ from adfq.config import RunConfig, derive_seed
 from adfq.nets import build_network
 from adfq.policies import Policy
 
-__all__ = ["EvaluatorCore"]
+__all__ = ["EvaluatorCore", "TRACKING_ENVS"]
+
+TRACKING_ENVS = ("adfq/ATTN-v0", "adfq/TargetTracking-v1")
+"""Env ids evaluated with the chapter-7 protocol slice as well as by their return."""
+PROTOCOL_SETS = {"in-sight/q=0.02": "insight", "navigation/train": "navigation"}
+"""Chapter-7 sets of the live evaluation -> the prefix of their result keys."""
+
+
+class _GreedyPolicy:
+    """``act(obs)`` = argmax of the network's means, the protocol's evaluation policy."""
+
+    def __init__(self, net: torch.nn.Module) -> None:
+        self.net = net
+
+    def act(self, obs: Any) -> int:
+        with torch.no_grad():
+            out = self.net(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
+        values = out[0] if isinstance(out, tuple) else out
+        return int(values[0].argmax())
 
 
 class EvaluatorCore:
@@ -52,6 +76,43 @@ class EvaluatorCore:
         self.seeds = [
             derive_seed(cfg.seed, "eval-episode", i) for i in range(cfg.evaluator.episodes)
         ]
+        self.protocol_sets: list[Any] = []
+        if cfg.env.id in TRACKING_ENVS and cfg.evaluator.protocol_episodes > 0:
+            from envs.tracking.evaluation import protocol_sets
+
+            chosen = protocol_sets(
+                episodes=cfg.evaluator.protocol_episodes, protocols=("in-sight", "navigation")
+            )
+            self.protocol_sets = [s for s in chosen if s.label in PROTOCOL_SETS]
+
+    def _protocol(self) -> dict[str, float]:
+        """The chapter-7 slice (empty for other envs): J-bar, discovery, collision attempts."""
+        if not self.protocol_sets:
+            return {}
+        import gymnasium
+
+        from envs.tracking.evaluation import evaluate
+
+        def make(**kwargs: Any) -> gym.Env:
+            return gymnasium.make(f"envs:{self.cfg.env.id}", **{**self.cfg.env.kwargs, **kwargs})
+
+        rows = evaluate(
+            {"learner": _GreedyPolicy(self.net)},
+            self.protocol_sets,
+            make_env=make,
+            progress=False,
+        )
+        out: dict[str, float] = {}
+        for label, prefix in PROTOCOL_SETS.items():
+            mine = [r for r in rows if r["set"] == label]
+            if not mine:
+                continue
+            if prefix == "insight":
+                out["insight_J_bar"] = float(np.mean([r["J_bar"] for r in mine]))
+            else:
+                out[f"{prefix}_discovery"] = float(np.mean([r["discovered"] for r in mine]))
+                out[f"{prefix}_collisions"] = float(np.mean([r["collisions"] for r in mine]))
+        return out
 
     def evaluate(
         self, state_dict: dict[str, torch.Tensor], version: int, step: int | None = None
@@ -65,7 +126,9 @@ class EvaluatorCore:
 
         Returns:
             dict with version, step, returns (list), return_mean, return_std, length_mean,
-            q_mean (mean predicted value of the chosen actions) and discounted_return_mean.
+            q_mean (mean predicted value of the chosen actions) and discounted_return_mean;
+            on chapter-7 envs also insight_J_bar, navigation_discovery and
+            navigation_collisions.
         """
         self.net.load_state_dict(state_dict)
         gamma = self.cfg.algo.gamma
@@ -109,4 +172,5 @@ class EvaluatorCore:
             "length_mean": float(np.mean(lengths)),
             "q_mean": float(np.mean(q_values)),
             "discounted_return_mean": float(np.mean(disc_returns)),
+            **self._protocol(),
         }

@@ -104,3 +104,25 @@ def test_derive_seed_separates_streams():
     assert len(seeds) == 16
     assert derive_seed(1, "env", 0, 0) != derive_seed(0, "env", 0, 0)
     assert derive_seed(3, "x") == derive_seed(3, "x")
+
+
+def test_config_show_prints_what_launch_runs():
+    """`config show` defaults to launch's preset and actors and folds in --steps / --env."""
+    from typer.testing import CliRunner
+
+    from services.cli import app
+
+    runner = CliRunner()
+    shown = runner.invoke(app, ["config", "show"])
+    assert shown.exit_code == 0, shown.output
+    expected = dump_toml(load_config(None, ["actor.num_actors=2"], base="attn"))
+    assert shown.output.startswith(expected)
+    assert "min_size = 500, samples_per_insert = 32, error_window = 6400" in shown.output
+    cartpole = runner.invoke(
+        app, ["config", "show", "--preset", "cartpole", "--steps", "1234", "--actors", "3"]
+    )
+    assert cartpole.exit_code == 0, cartpole.output
+    cfg = load_config(None, ["learner.total_steps=1234", "actor.num_actors=3"], base="cartpole")
+    assert cartpole.output.startswith(dump_toml(cfg))
+    bad = runner.invoke(app, ["config", "show", "--set", "learner.lr=-1"])
+    assert bad.exit_code == 2 and "learner.lr: must be > 0 (got -1)" in bad.output

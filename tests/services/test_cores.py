@@ -255,3 +255,19 @@ def test_evaluator_is_repeatable_and_reports_overestimation_inputs():
     # Rewards are +1 per step, so every discounted return-to-go lies in [1, 1/(1-gamma)].
     assert 1.0 <= r1["discounted_return_mean"] <= 1 / (1 - cfg.algo.gamma)
     assert math.isclose(r1["return_mean"], r1["length_mean"])
+    assert "insight_J_bar" not in r1  # the chapter-7 slice is for tracking envs only
+
+
+def test_evaluator_runs_the_chapter7_slice_on_tracking_envs():
+    """ATTN: in-sight J-bar (q 0.02) and navigation discovery/collisions, same at every call."""
+    cfg = load_config(None, ["evaluator.episodes=1", "evaluator.protocol_episodes=2"], base="attn")
+    evaluator = EvaluatorCore(cfg)
+    assert [s.label for s in evaluator.protocol_sets] == ["in-sight/q=0.02", "navigation/train"]
+    learner = LearnerCore(cfg, evaluator.env.observation_space, evaluator.num_actions)
+    r1 = evaluator.evaluate(learner.state_dict(), learner.version, step=0)
+    assert 0.0 <= r1["insight_J_bar"] <= 1.0
+    assert r1["navigation_discovery"] in (0.0, 0.5, 1.0)
+    assert r1["navigation_collisions"] >= 0.0
+    assert evaluator.evaluate(learner.state_dict(), learner.version, step=0) == r1
+    off = EvaluatorCore(load_config(None, ["evaluator.protocol_episodes=0"], base="attn"))
+    assert off.protocol_sets == []

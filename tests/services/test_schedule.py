@@ -1,0 +1,88 @@
+"""One schedule in every mode: the same CartPole config inline and with `launch --actors 2`.
+
+The distributed run's replay limiter (min_size = learning_starts, samples_per_insert =
+batch_size / train_freq) must give the inline trainer's number of learner updates, and the
+policy it learns must be as good as the inline runs' (within their spread over seeds).
+"""
+
+from __future__ import annotations
+
+import statistics
+import subprocess
+
+import pytest
+from safetensors.torch import load_file
+
+from adfq.config import RunConfig, load_config
+from services.evaluator.core import EvaluatorCore
+from services.inline import train
+from services.learner.service import checkpoint_path
+
+from .helpers import cli, stats_records
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+STEPS = 20_000
+INLINE_SEEDS = (0, 1, 2)
+
+
+def _config(seed: int, actors: int) -> RunConfig:
+    return load_config(
+        None,
+        [f"seed={seed}", f"learner.total_steps={STEPS}", f"actor.num_actors={actors}"],
+        base="cartpole-det",
+    )
+
+
+def _score(cfg: RunConfig, weights) -> float:
+    """Mean return of the same 10 evaluation episodes (eps 0.05) for any weights."""
+    judge = load_config(None, ["evaluator.episodes=10", "seed=123"], base="cartpole-det")
+    return EvaluatorCore(judge).evaluate(weights, version=0)["return_mean"]
+
+
+def test_inline_and_distributed_make_the_same_updates_and_learn_alike(tmp_path):
+    inline_updates, inline_scores = [], []
+    for seed in INLINE_SEEDS:
+        cfg = _config(seed, actors=1)
+        history = train(cfg, progress=False)
+        inline_updates.append(history.updates)
+        inline_scores.append(_score(cfg, history.final_weights))
+    expected = STEPS - _config(0, 1).learner.learning_starts
+    assert all(abs(u - expected) <= 1 for u in inline_updates), inline_updates
+
+    run_dir = tmp_path / "run"
+    done = subprocess.run(
+        cli(
+            "launch",
+            "--actors",
+            "2",
+            "--preset",
+            "cartpole-det",
+            "--steps",
+            str(STEPS),
+            "--run-dir",
+            str(run_dir),
+            "--set",
+            "seed=0",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    learner = stats_records(run_dir, "learner")[-1]
+    replay = stats_records(run_dir, "replay")[-1]
+    assert STEPS <= replay["inserted"] < STEPS + 50
+    assert replay["gaps"] == 0 and replay["dropped_over_window"] == 0
+    assert abs(learner["step"] - statistics.mean(inline_updates)) <= 0.05 * expected, (
+        learner["step"],
+        inline_updates,
+    )
+
+    saved = load_file(str(checkpoint_path(run_dir)))
+    weights = {k.removeprefix("net."): v for k, v in saved.items() if k.startswith("net.")}
+    score = _score(_config(0, 2), weights)
+    spread = statistics.pstdev(inline_scores)
+    low, high = min(inline_scores) - spread, max(inline_scores) + spread
+    print(f"inline {inline_scores} distributed {score:.1f} updates {learner['step']}")
+    assert low <= score <= high, (score, inline_scores)
