@@ -21,9 +21,13 @@ Decisions on edge cases (not all are in the thesis):
 - All arithmetic runs in float64 whatever the input dtype; results are cast
   back. Log-weights reach ~1e9-1e16 in magnitude when variances are tiny, so
   weights are normalised in log space (softmax of log-weights).
-- Variances are clamped below at `var_floor` (default 1e-10, the thesis's bound
-  of section 4.7.1) on input and output, so no division by zero occurs and a
-  belief never collapses to a point.
+- `var_floor` (default 1e-10, the thesis's bound of section 4.7.1) bounds the
+  stored variances: the prior and next-state variances on input and the
+  posterior variance on output, so a belief never collapses to a point. It is
+  not applied to the scaled next-state variance gamma^2 var' inside the update
+  (the author's code floors the output only): that term is kept above
+  `_MIN_INTERNAL_VAR` (1e-30) alone, which only matters when gamma is ~0 and
+  keeps 1 / (gamma^2 var') finite.
 - The posterior variance is computed as sum_b w_b (var*_b + (mu*_b - mean)^2),
   algebraically Eq 4.22 but without its cancellation (mu^2 ~ 1e6 next to
   variances ~ 1e-10).
@@ -55,6 +59,9 @@ __all__ = ["adfq_update", "adfq_mixture", "fast_adfq_update", "VAR_FLOOR", "TERM
 
 VAR_FLOOR = 1e-10
 TERMINAL_VAR = 1e-3
+# Lower bound of gamma^2 var' in the arithmetic only (gamma = 0 would divide by zero); far
+# below any configured floor so it never moves a mean where gamma^2 var' is representable.
+_MIN_INTERNAL_VAR = 1e-30
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -109,7 +116,7 @@ def _prepare(
     s = prior_var.to(f64).clamp_min(var_floor)
     r = reward.to(f64)
     t = r[:, None] + g[:, None] * next_means.to(f64)
-    v = (g[:, None] ** 2 * next_vars.to(f64)).clamp_min(var_floor)
+    v = (g[:, None] ** 2 * next_vars.to(f64).clamp_min(var_floor)).clamp_min(_MIN_INTERNAL_VAR)
     vw = v + noise[:, None]
     varbar = s[:, None] * vw / (s[:, None] + vw)
     mubar = varbar * (mu[:, None] / s[:, None] + t / vw)
@@ -274,7 +281,8 @@ def adfq_update(
         terminal: [B] bool; True where s' is terminal (no bootstrap).
         noise_var: sigma_w^2 of the TD-target noise W (a variance), float or [B].
         terminal_var: observation variance of r at a terminal transition.
-        var_floor: lower bound applied to every input and output variance.
+        var_floor: lower bound of the stored variances: prior_var and next_vars on input, the
+            posterior variance on output (not of gamma^2 next_vars inside the update).
 
     Returns:
         (post_mean [B], post_var [B]) in the dtype of `prior_mean`.

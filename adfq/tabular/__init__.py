@@ -3,13 +3,15 @@
 `ADFQAgent` (ADFQ and Fast ADFQ through `adfq.core`), `QLearningAgent`,
 `DoubleQAgent`, `KTDQAgent` keep [B, S, A] tables for B seeds and update all
 seeds with one vectorised step; `policy_iteration` gives the Q* they are
-scored against. Nothing here knows about environments: inputs are tensors
+scored against; `first_reward_init` is the author's initial-mean rule.
+Nothing here knows about environments: inputs are tensors
 and arrays.
 """
 
 from __future__ import annotations
 
 from adfq.tabular.agents import ADFQAgent, DoubleQAgent, QLearningAgent, TabularAgent
+from adfq.tabular.initial import first_reward_init
 from adfq.tabular.ktd import KTDQAgent
 from adfq.tabular.planning import policy_evaluation, policy_iteration, q_from_values
 
@@ -22,4 +24,5 @@ __all__ = [
     "policy_iteration",
     "policy_evaluation",
     "q_from_values",
+    "first_reward_init",
 ]

@@ -5,11 +5,17 @@ and one call of `update` applies one transition per seed with a single
 vectorised operation (no loop over seeds). Agents take plain tensors (states,
 actions, rewards as [B] tensors), never env objects.
 
-- `ADFQAgent`: Gaussian beliefs N(mu, var) per (s, a), initial variance 100,
-  variances floored at 1e-10 (section 4.7.1); the posterior is
-  `adfq.core.adfq_update` (Eq 4.16-4.22) or, with `fast=True`,
-  `adfq.core.fast_adfq_update` (Eq 4.31). Exploration: Thompson sampling or
-  epsilon-greedy on the means.
+- `ADFQAgent`: Gaussian beliefs N(mu, var) per (s, a), initial variance 100;
+  the posterior is `adfq.core.adfq_update` (Eq 4.16-4.22) or, with
+  `fast=True`, `adfq.core.fast_adfq_update` (Eq 4.31). Exploration: Thompson
+  sampling or epsilon-greedy on the means. Defaults follow the author's
+  tabular code (coco66/ADFQ `classic_adfq`): variance floor 1e-5 on the stored
+  variances (the thesis states 1e-10), TD noise sigma_w^2 = noise_var /
+  (1 + visits(s, a)) with the current visit counted, and optionally the
+  per-(s, a) experience replay of the author's stochastic runs: each step
+  draws `replay_batch` stored transitions of the current (s, a), computes that
+  many posteriors from the same prior and stores their average mean and
+  variance.
 - `QLearningAgent`: Q-learning (Eq 2.4) with the visit-count learning rate
   alpha_t = alpha0 (n0 + 1) / (n0 + t), alpha0 = 0.5 (section 4.7.1; t = visits
   of (s, a) including this one), epsilon-greedy or Boltzmann.
@@ -18,7 +24,9 @@ actions, rewards as [B] tensors), never env objects.
 
 All agents share the interface of `TabularAgent`: `q_means()` [B, S, A],
 `act(state, u)` and `update(state, action, reward, next_state, terminal, u)`,
-where `u` carries the uniforms of each seed's own random stream.
+where `u` carries the uniforms of each seed's own random stream. Initial
+values are a float or one value per seed ([B], e.g. from the first-reward rule
+of `adfq.tabular.initial`); states flagged in `terminal_states` start at 0.
 """
 
 from __future__ import annotations
@@ -35,6 +43,30 @@ def _positive(name: str, value: float) -> float:
     if not value > 0:
         raise ValueError(f"{name}: must be > 0 (got {value})")
     return float(value)
+
+
+def _initial_table(
+    shape: tuple[int, int, int],
+    init: float | torch.Tensor,
+    terminal_states: torch.Tensor | None,
+    dtype: torch.dtype,
+) -> torch.Tensor:
+    """[B, S, A] table holding `init` (a float or [B], one per seed), 0 at terminal states."""
+    value = torch.as_tensor(init, dtype=dtype)
+    if value.dim() == 0:
+        table = torch.full(shape, float(value), dtype=dtype)
+    elif tuple(value.shape) == (shape[0],):
+        table = value[:, None, None].expand(shape).clone()
+    else:
+        raise ValueError(f"init: expected a float or shape [{shape[0]}], got {tuple(value.shape)}")
+    if terminal_states is not None:
+        if tuple(terminal_states.shape) != (shape[1],) or terminal_states.dtype != torch.bool:
+            raise ValueError(
+                f"terminal_states: expected a bool tensor of shape [{shape[1]}], got "
+                f"{tuple(terminal_states.shape)} {terminal_states.dtype}"
+            )
+        table[:, terminal_states] = 0.0
+    return table
 
 
 class TabularAgent:
@@ -54,8 +86,8 @@ class TabularAgent:
 
     #: Exploration rules a subclass accepts.
     explorations: tuple[str, ...] = ("eps", "random", "greedy")
-    #: True if `update` needs its `u` argument (one uniform per seed).
-    needs_update_noise: bool = False
+    #: Uniforms per seed that `update` consumes (its `u` is [B, width]); 0: `u` is not used.
+    update_noise_width: int = 0
 
     def __init__(
         self,
@@ -89,6 +121,11 @@ class TabularAgent:
         self.epsilon = float(epsilon)
         self.dtype = dtype
         self._rows = torch.arange(num_seeds)
+
+    @property
+    def needs_update_noise(self) -> bool:
+        """True if `update` needs its `u` argument."""
+        return self.update_noise_width > 0
 
     @property
     def noise_width(self) -> int:
@@ -148,7 +185,8 @@ class TabularAgent:
             reward: [B] float r.
             next_state: [B] long s'.
             terminal: [B] bool, True where s' is terminal (no bootstrap).
-            u: [B] uniforms; required by agents with `needs_update_noise`.
+            u: [B, update_noise_width] uniforms ([B] when the width is 1); required by
+                agents with `needs_update_noise`.
         """
         raise NotImplementedError
 
@@ -158,11 +196,23 @@ class ADFQAgent(TabularAgent):
 
     Args (besides `TabularAgent`'s):
         exploration: "ts" (Thompson sampling), "eps", "random" or "greedy".
-        init_mean: initial belief mean.
+        init_mean: initial belief mean, a float or [B] (one per seed).
         init_var: initial belief variance (100 in the thesis).
-        var_floor: lower bound of every variance (1e-10 in the thesis).
-        noise_var: sigma_w^2, the TD-target noise variance of Eq 4.24-4.26.
+        var_floor: lower bound of every stored variance (1e-5 in the author's tabular runs,
+            1e-10 in the thesis text); passed to the core as its `var_floor`.
+        noise_var: sigma_w^2 of Eq 4.24-4.26 (0.001 in the author's stochastic runs).
+        noise_decay: divide noise_var by 1 + visits(s, a) (this visit counted), as the author's
+            code does; False keeps it constant.
+        replay_size: per-(s, a) replay memory of the last `replay_size` transitions (200 in the
+            author's stochastic runs); 0 disables replay.
+        replay_batch: transitions of the current (s, a) drawn (with replacement) per step when
+            replay is on (20 in the author's code); their posteriors are averaged.
+        terminal_states: [S] bool; their means start at 0.
         fast: use Fast ADFQ (Eq 4.31) instead of ADFQ.
+
+    Raises:
+        ValueError: on a non-positive init_var / var_floor / replay_batch, or a negative
+            noise_var / replay_size.
     """
 
     explorations = ("ts", "eps", "random", "greedy")
@@ -176,10 +226,14 @@ class ADFQAgent(TabularAgent):
         *,
         exploration: str = "ts",
         epsilon: float = 0.1,
-        init_mean: float = 0.0,
+        init_mean: float | torch.Tensor = 0.001,
         init_var: float = 100.0,
-        var_floor: float = 1e-10,
+        var_floor: float = 1e-5,
         noise_var: float = 0.0,
+        noise_decay: bool = True,
+        replay_size: int = 0,
+        replay_batch: int = 20,
+        terminal_states: torch.Tensor | None = None,
         fast: bool = False,
         dtype: torch.dtype = torch.float64,
     ) -> None:
@@ -196,11 +250,26 @@ class ADFQAgent(TabularAgent):
         self.var_floor = _positive("var_floor", var_floor)
         if noise_var < 0:
             raise ValueError(f"noise_var: must be >= 0 (got {noise_var})")
+        if replay_size < 0:
+            raise ValueError(f"replay_size: must be >= 0 (got {replay_size})")
+        if replay_batch < 1:
+            raise ValueError(f"replay_batch: must be >= 1 (got {replay_batch})")
         self.noise_var = float(noise_var)
+        self.noise_decay = bool(noise_decay)
+        self.replay_size = int(replay_size)
+        self.replay_batch = int(replay_batch)
+        self.update_noise_width = self.replay_batch if self.replay_size else 0
         self.fast = fast
         shape = (num_seeds, num_states, num_actions)
-        self.means = torch.full(shape, float(init_mean), dtype=dtype)
+        self.means = _initial_table(shape, init_mean, terminal_states, dtype)
         self.variances = torch.full(shape, max(float(init_var), var_floor), dtype=dtype)
+        self.visits = torch.zeros(shape, dtype=dtype)
+        if self.replay_size:
+            mem = (*shape, self.replay_size)
+            self._mem_reward = torch.zeros(mem, dtype=dtype)
+            self._mem_next = torch.zeros(mem, dtype=torch.long)
+            self._mem_terminal = torch.zeros(mem, dtype=torch.bool)
+            self._mem_count = torch.zeros(shape, dtype=torch.long)
 
     def q_means(self) -> torch.Tensor:
         return self.means
@@ -211,6 +280,37 @@ class ADFQAgent(TabularAgent):
         self._check_batch(state=state)
         rows = self._rows
         return exploration.thompson(self.means[rows, state], self.variances[rows, state], u)
+
+    def td_noise(self, visits: torch.Tensor) -> torch.Tensor:
+        """[B] sigma_w^2 for visit counts [B] that include the current visit."""
+        if self.noise_decay:
+            return self.noise_var / (1.0 + visits)
+        return torch.full_like(visits, self.noise_var)
+
+    def _replay_batch(
+        self,
+        state: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_state: torch.Tensor,
+        terminal: torch.Tensor,
+        u: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Store the transitions, then draw [B, K] (reward, next_state, terminal) of each (s, a)."""
+        rows = self._rows
+        count = self._mem_count[rows, state, action]
+        slot = count % self.replay_size
+        self._mem_reward[rows, state, action, slot] = reward
+        self._mem_next[rows, state, action, slot] = next_state
+        self._mem_terminal[rows, state, action, slot] = terminal
+        self._mem_count[rows, state, action] = count + 1
+        stored = (count + 1).clamp_max(self.replay_size)[:, None]
+        idx = torch.minimum((u.to(torch.float64) * stored).long(), stored - 1)
+        return (
+            self._mem_reward[rows, state, action].gather(1, idx),
+            self._mem_next[rows, state, action].gather(1, idx),
+            self._mem_terminal[rows, state, action].gather(1, idx),
+        )
 
     def update(
         self,
@@ -226,17 +326,48 @@ class ADFQAgent(TabularAgent):
         )
         rows = self._rows
         step = fast_adfq_update if self.fast else adfq_update
-        mean, var = step(
-            self.means[rows, state, action],
-            self.variances[rows, state, action],
-            self.means[rows, next_state],
-            self.variances[rows, next_state],
-            reward.to(self.dtype),
-            self.gamma,
-            terminal,
-            self.noise_var,
-            var_floor=self.var_floor,
-        )
+        self.visits[rows, state, action] += 1.0
+        noise = self.td_noise(self.visits[rows, state, action])
+        prior_mean = self.means[rows, state, action]
+        prior_var = self.variances[rows, state, action]
+        reward = reward.to(self.dtype)
+        if not self.replay_size:
+            mean, var = step(
+                prior_mean,
+                prior_var,
+                self.means[rows, next_state],
+                self.variances[rows, next_state],
+                reward,
+                self.gamma,
+                terminal,
+                noise,
+                var_floor=self.var_floor,
+            )
+        else:
+            k = self.replay_batch
+            want = (self.num_seeds, k)
+            if u is None or u.numel() != want[0] * k:
+                got = None if u is None else tuple(u.shape)
+                raise ValueError(
+                    f"u: replay needs [B, replay_batch] = {list(want)} uniforms, got {got}"
+                )
+            r_k, next_k, term_k = self._replay_batch(
+                state, action, reward, next_state, terminal, u.reshape(want)
+            )
+            # All K posteriors start from the same prior (the author's batch update), and
+            # their average mean and average (floored) variance become the new belief.
+            mean, var = step(
+                prior_mean.repeat_interleave(k),
+                prior_var.repeat_interleave(k),
+                self.means[rows[:, None], next_k].reshape(-1, self.num_actions),
+                self.variances[rows[:, None], next_k].reshape(-1, self.num_actions),
+                r_k.reshape(-1),
+                self.gamma,
+                term_k.reshape(-1),
+                noise.repeat_interleave(k),
+                var_floor=self.var_floor,
+            )
+            mean, var = mean.view(want).mean(1), var.view(want).mean(1)
         self.means[rows, state, action] = mean
         self.variances[rows, state, action] = var
 
@@ -248,8 +379,10 @@ class QLearningAgent(TabularAgent):
         exploration: "eps", "boltzmann", "random" or "greedy".
         temperature: Boltzmann temperature.
         alpha0: initial learning rate (0.5 in the thesis).
-        n0: learning-rate decay offset (our choice; the thesis does not give it).
-        init_value: initial Q.
+        n0: learning-rate decay offset (the thesis does not give it; `reproduce tabular` uses
+            the author's 0.01 T_H / (alpha0 - 0.01), so that alpha_{T_H} ~ 0.01).
+        init_value: initial Q, a float or [B] (one per seed); 0.001 in the author's run scripts.
+        terminal_states: [S] bool; their values start at 0.
     """
 
     explorations = ("eps", "boltzmann", "random", "greedy")
@@ -266,7 +399,8 @@ class QLearningAgent(TabularAgent):
         temperature: float = 0.1,
         alpha0: float = 0.5,
         n0: float = 100.0,
-        init_value: float = 0.0,
+        init_value: float | torch.Tensor = 0.001,
+        terminal_states: torch.Tensor | None = None,
         dtype: torch.dtype = torch.float64,
     ) -> None:
         super().__init__(
@@ -284,7 +418,7 @@ class QLearningAgent(TabularAgent):
             raise ValueError(f"n0: must be >= 0 (got {n0})")
         self.n0 = float(n0)
         shape = (num_seeds, num_states, num_actions)
-        self.q = torch.full(shape, float(init_value), dtype=dtype)
+        self.q = _initial_table(shape, init_value, terminal_states, dtype)
         self.visits = torch.zeros(shape, dtype=dtype)
 
     def q_means(self) -> torch.Tensor:
@@ -329,7 +463,7 @@ class DoubleQAgent(QLearningAgent):
     Acting (epsilon-greedy / Boltzmann) uses Q^A + Q^B.
     """
 
-    needs_update_noise = True
+    update_noise_width = 1
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
@@ -353,6 +487,8 @@ class DoubleQAgent(QLearningAgent):
     ) -> None:
         if u is None:
             raise ValueError("u: DoubleQAgent.update needs [B] uniforms to pick the table")
+        if u.dim() == 2:
+            u = u[:, 0]
         self._check_batch(
             state=state,
             action=action,

@@ -73,17 +73,23 @@ def epsilon_greedy(values: torch.Tensor, u: torch.Tensor, epsilon: float) -> tor
 def thompson(means: torch.Tensor, variances: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """Thompson sampling: argmax of one draw q ~ N(means, variances) per action.
 
+    Where all means of a row are equal (e.g. at a state never updated), the action is
+    uniformly random instead, as in the author's code: the draw would otherwise favour the
+    actions whose variance differs for no reason tied to their value.
+
     Args:
         means: [B, A] belief means.
         variances: [B, A] belief variances.
-        u: [B, A + 1] uniforms; u[:, 1:] become the normal draws.
+        u: [B, A + 1] uniforms; u[:, 1:] become the normal draws, u[:, 0] the uniform action.
 
     Returns:
         [B] long actions.
     """
     _check(means, u)
     z = torch.special.ndtri(u[:, 1:].to(means.dtype).clamp(_U_EPS, 1.0 - _U_EPS))
-    return (means + variances.clamp_min(0.0).sqrt() * z).argmax(-1)
+    sampled = (means + variances.clamp_min(0.0).sqrt() * z).argmax(-1)
+    tied = (means == means[:, :1]).all(-1)
+    return torch.where(tied, uniform_random(means, u), sampled)
 
 
 def _inverse_cdf(probs: torch.Tensor, u0: torch.Tensor) -> torch.Tensor:

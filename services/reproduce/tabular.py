@@ -7,8 +7,9 @@ Reproduces, for B seeds run as one batch per algorithm:
   random trajectories (one per seed, shared by all algorithms) in Loop and
   Maze, deterministic and stochastic (T_H = 10 000 / 30 000);
 - Fig 4.8: online learning with each algorithm's own behaviour policy, the
-  greedy policy evaluated every T_H / 100 steps with episodes bounded by 1.5 x
-  the optimal path length;
+  semi-greedy policy (epsilon = 0.05 around argmax mu) evaluated over 10
+  episodes every T_H / 100 steps, each bounded by 1.5 x the optimal path length
+  or ended at the goal; the plotted value is the mean episode reward;
 - Fig 4.9: ADFQ against Fast ADFQ in Maze (RMSE and evaluation).
 
 Q* comes from exact policy iteration on the same `TabularModel` that
@@ -18,10 +19,23 @@ final RMSE and steps-to-optimal table and a summary of the thesis's claims as
 measured. Every random number comes from per-seed streams, so a run is
 reproducible and a seed's numbers do not depend on how many seeds run beside it.
 
+Hyperparameters are fields of `TabularSettings` (CLI options of the command) and
+default to the author's tabular code (coco66/ADFQ `classic_adfq`, see
+shared/specs/reference-settings.md): initial means of ADFQ, Q-learning and
+Double Q from the first nonzero reward of random exploration in online learning
+(r / (1 - gamma) in Loop, r in Maze, 0 at terminal states) and 0.001 on the
+fixed trajectories of Fig 4.7 (the author's script for that experiment passes
+0.001); ADFQ variance 100, floor 1e-5; in
+the stochastic domains only, TD noise 0.001 / (1 + visits) and the per-(s, a)
+replay (200 stored, batches of 20 averaged); epsilon 0.1; Q-learning alpha0 0.5
+with n0 = 0.01 T_H / (alpha0 - 0.01). Fig 4.5 keeps initial values 0 (it plots
+the sum of Q from the start).
+
 Definitions used in the tables (not fixed by the thesis):
 - RMSE is over reachable non-terminal state-action pairs.
-- Evaluation ("semi-greedy"): greedy on the means with random tie-breaking,
-  undiscounted return of `eval_episodes` episodes per seed from the start state.
+- Evaluation ("semi-greedy"): epsilon-greedy (`eval_epsilon`) on the means with
+  random tie-breaking, undiscounted return of `eval_episodes` episodes per seed
+  from the start state.
 - Steps-to-optimal: first evaluation step from which the greedy policy
   (ties to the lowest action) stays optimal at every later evaluation, judged
   exactly: its value at the start state, by policy evaluation on the model, is
@@ -31,6 +45,7 @@ Definitions used in the tables (not fixed by the thesis):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -59,14 +74,16 @@ __all__ = [
 ]
 
 # Stream purposes: each seed owns one independent generator per purpose.
-_TRAJECTORY, _ACT, _UPDATE, _ENV, _EVAL = range(5)
+_TRAJECTORY, _ACT, _UPDATE, _ENV, _EVAL, _INIT = range(6)
+# Random-exploration steps the first-reward rule may take per seed before giving up (mean 0).
+_INIT_MAX_STEPS = 100_000
 _CONVERGED_FRACTION = 0.1
 _OPTIMAL_TOL = 1e-6
 
 
 @dataclass(frozen=True)
 class TabularSettings:
-    """Sizes of one reproduction.
+    """Sizes and hyperparameters of one reproduction (defaults: the author's tabular code).
 
     Attributes:
         seeds: number of trials (seeds 0 .. seeds - 1), run as one batch.
@@ -74,9 +91,25 @@ class TabularSettings:
         maze_steps: T_H in Maze (30 000 in the thesis).
         simple_steps: learning steps in the simple MDP (Fig 4.5).
         eval_points: evaluations per run (every T_H / eval_points steps; 100 in the thesis).
-        eval_episodes: Monte Carlo episodes per seed per evaluation.
+        eval_episodes: Monte Carlo episodes per seed per evaluation (10 in the author's code).
         ktd_maze_steps: steps of KTD-Q in Maze (its p x p covariance with p = 1056
             makes every step cost ~1M multiply-adds per seed); at most maze_steps.
+        init_mean: initial mean / Q of ADFQ, Q-learning and Double Q in online learning
+            (Fig 4.8 / 4.9); None: the author's first-nonzero-reward rule
+            (`adfq.tabular.initial`).
+        offline_init_mean: the same for learning on fixed random trajectories (Fig 4.7 / 4.9
+            RMSE); 0.001 as in the author's script for that experiment (`run_adfq.py`); None:
+            the rule.
+        init_var: ADFQ's initial variance.
+        var_floor: ADFQ's floor on stored variances (author 1e-5; thesis text 1e-10).
+        td_noise: ADFQ's sigma_w^2 in the stochastic domains (0 in the deterministic ones).
+        noise_decay: divide td_noise by 1 + visits(s, a), as the author's code does.
+        replay_size: ADFQ's per-(s, a) replay memory in the stochastic domains (0: off).
+        replay_batch: transitions of the current (s, a) per replayed update (averaged).
+        epsilon: epsilon of the epsilon-greedy behaviour policies.
+        eval_epsilon: epsilon of the semi-greedy evaluation policy.
+        q_alpha0: Q-learning / Double Q initial learning rate alpha0.
+        q_n0: learning-rate offset n0; None: the author's 0.01 T_H / (alpha0 - 0.01), rounded.
     """
 
     seeds: int
@@ -86,6 +119,18 @@ class TabularSettings:
     eval_points: int
     eval_episodes: int
     ktd_maze_steps: int
+    init_mean: float | None = None
+    offline_init_mean: float | None = 0.001
+    init_var: float = 100.0
+    var_floor: float = 1e-5
+    td_noise: float = 0.001
+    noise_decay: bool = True
+    replay_size: int = 200
+    replay_batch: int = 20
+    epsilon: float = 0.1
+    eval_epsilon: float = 0.05
+    q_alpha0: float = 0.5
+    q_n0: float | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -102,24 +147,46 @@ class TabularSettings:
         for name in ("loop_steps", "maze_steps"):
             if getattr(self, name) < self.eval_points:
                 raise ValueError(f"{name}: must be >= eval_points ({self.eval_points})")
+        for name in ("init_var", "var_floor", "replay_batch"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0 (got {getattr(self, name)})")
+        for name in ("td_noise", "replay_size"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0 (got {getattr(self, name)})")
+        for name in ("epsilon", "eval_epsilon"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}: must be in [0, 1] (got {getattr(self, name)})")
+        if not self.q_alpha0 > 0.01 and self.q_n0 is None:
+            raise ValueError(f"q_alpha0: must be > 0.01 for the automatic n0 (got {self.q_alpha0})")
+        if not self.q_alpha0 > 0:
+            raise ValueError(f"q_alpha0: must be > 0 (got {self.q_alpha0})")
+        if self.q_n0 is not None and self.q_n0 < 0:
+            raise ValueError(f"q_n0: must be >= 0 (got {self.q_n0})")
+
+    def n0(self, steps: int) -> float:
+        """Q-learning's n0 for a run of T_H = `steps`: `q_n0`, or the author's rule."""
+        if self.q_n0 is not None:
+            return float(self.q_n0)
+        return float(round(0.01 * steps / (self.q_alpha0 - 0.01)))
 
     @classmethod
-    def full(cls, seeds: int = 10) -> TabularSettings:
-        """The thesis's sizes (10 trials, T_H = 10 000 / 30 000)."""
-        return cls(
+    def full(cls, seeds: int = 10, **overrides: Any) -> TabularSettings:
+        """The thesis's sizes (10 trials, T_H = 10 000 / 30 000); `overrides` replace fields."""
+        base = cls(
             seeds=seeds,
             loop_steps=10_000,
             maze_steps=30_000,
             simple_steps=2_000,
             eval_points=100,
-            eval_episodes=5,
+            eval_episodes=10,
             ktd_maze_steps=3_000,
         )
+        return dataclasses.replace(base, **overrides)
 
     @classmethod
-    def quick(cls, seeds: int = 2) -> TabularSettings:
+    def quick(cls, seeds: int = 2, **overrides: Any) -> TabularSettings:
         """A small version for smoke tests and a first look (well under a minute)."""
-        return cls(
+        base = cls(
             seeds=seeds,
             loop_steps=400,
             maze_steps=400,
@@ -128,6 +195,7 @@ class TabularSettings:
             eval_episodes=1,
             ktd_maze_steps=40,
         )
+        return dataclasses.replace(base, **overrides)
 
 
 class SeedStreams:
@@ -177,6 +245,7 @@ class Domain:
         eval_mask: [S, A] bool, reachable non-terminal pairs (the RMSE's support).
         bound: evaluation episode length, ceil(1.5 x the optimal path length).
         optimal_return: return of the optimal path in the deterministic variant.
+        stochastic: True if `model` differs from its deterministic variant (slip > 0).
     """
 
     key: str
@@ -187,6 +256,12 @@ class Domain:
     eval_mask: np.ndarray
     bound: int
     optimal_return: float
+    stochastic: bool = False
+
+    @property
+    def episodic(self) -> bool:
+        """True if the domain has terminal states."""
+        return bool(self.model.terminal.any())
 
 
 def make_domain(key: str, title: str, model: TabularModel, det: TabularModel, steps: int) -> Domain:
@@ -218,7 +293,8 @@ def make_domain(key: str, title: str, model: TabularModel, det: TabularModel, st
         if bool(term[0]) or s == det.initial_state or length > det.num_states:
             break
     mask = np.repeat((model.reachable & ~model.terminal)[:, None], model.num_actions, 1)
-    return Domain(key, title, model, steps, q_star, mask, math.ceil(1.5 * length), ret)
+    stochastic = model is not det and not np.array_equal(model.prob, det.prob)
+    return Domain(key, title, model, steps, q_star, mask, math.ceil(1.5 * length), ret, stochastic)
 
 
 def _domains(settings: TabularSettings) -> list[Domain]:
@@ -238,29 +314,102 @@ def _domains(settings: TabularSettings) -> list[Domain]:
     return out
 
 
-def _make_agent(algo: str, num_seeds: int, model: TabularModel) -> TabularAgent:
-    """The agent named `algo` ("ADFQ-TS", "Q-learning-eps", ...) with the run's hyperparameters."""
+def _make_agent(
+    algo: str,
+    num_seeds: int,
+    model: TabularModel,
+    settings: TabularSettings | None = None,
+    *,
+    steps: int = 10_000,
+    stochastic: bool = False,
+    init: float | np.ndarray | None = None,
+) -> TabularAgent:
+    """The agent named `algo` ("ADFQ-TS", "Q-learning-eps", ...) with the run's hyperparameters.
+
+    Args:
+        algo: algorithm and behaviour rule.
+        num_seeds: B.
+        model: the domain's model (sizes, gamma, terminal states).
+        settings: hyperparameters (default `TabularSettings.full()`'s).
+        steps: T_H (Q-learning's automatic n0 depends on it).
+        stochastic: turn on ADFQ's TD noise and replay (the author does so in slippery domains).
+        init: initial means / Q-values, a float or [B]; default `settings.init_mean` or 0.
+    """
+    import torch
+
     from adfq.tabular.agents import ADFQAgent, DoubleQAgent, QLearningAgent
     from adfq.tabular.ktd import KTDQAgent
 
+    cfg = settings if settings is not None else TabularSettings.full()
     base, _, behaviour = algo.rpartition("-")
     if behaviour not in ("TS", "eps", "Boltzmann", "active", "random"):
         base, behaviour = algo, "random"
     rule = {"TS": "ts", "eps": "eps", "Boltzmann": "boltzmann", "active": "active"}.get(
         behaviour, "random"
     )
+    if init is None:
+        init = 0.0 if cfg.init_mean is None else cfg.init_mean
+    init_t = torch.as_tensor(init, dtype=torch.float64)
+    terminal = torch.from_numpy(model.terminal)
     args = (num_seeds, model.num_states, model.num_actions, model.gamma)
-    if base == "ADFQ":
-        return ADFQAgent(*args, exploration=rule)
-    if base == "Fast ADFQ":
-        return ADFQAgent(*args, exploration=rule, fast=True)
+    common = {"exploration": rule, "epsilon": cfg.epsilon}
+    if base in ("ADFQ", "Fast ADFQ"):
+        return ADFQAgent(
+            *args,
+            **common,
+            init_mean=init_t,
+            init_var=cfg.init_var,
+            var_floor=cfg.var_floor,
+            noise_var=cfg.td_noise if stochastic else 0.0,
+            noise_decay=cfg.noise_decay,
+            replay_size=cfg.replay_size if stochastic else 0,
+            replay_batch=cfg.replay_batch,
+            terminal_states=terminal,
+            fast=base == "Fast ADFQ",
+        )
+    q_args = {
+        "alpha0": cfg.q_alpha0,
+        "n0": cfg.n0(steps),
+        "init_value": init_t,
+        "terminal_states": terminal,
+    }
     if base == "Q-learning":
-        return QLearningAgent(*args, exploration=rule)
+        return QLearningAgent(*args, **common, **q_args)
     if base == "Double Q":
-        return DoubleQAgent(*args, exploration=rule)
+        return DoubleQAgent(*args, **common, **q_args)
     if base == "KTD-Q":
-        return KTDQAgent(*args, exploration=rule)
+        return KTDQAgent(*args, **common)
     raise ValueError(f"algo: unknown algorithm {algo!r}")
+
+
+def initial_means(model: TabularModel, seeds: list[int], value: float | None) -> np.ndarray:
+    """[B] initial means: `value`, or where it is None the author's first-reward rule per seed.
+
+    The rule runs a uniformly random policy from the start state on each seed's own stream
+    until the first nonzero reward or the end of an episode (at most 100 000 steps).
+    """
+    import numpy as np
+
+    from adfq.tabular.initial import first_reward_init
+
+    if value is not None:
+        return np.full(len(seeds), float(value))
+    streams = SeedStreams(seeds, _INIT, 2)
+    s = np.full(len(seeds), model.initial_state, dtype=np.int64)
+    rewards, terminals = [], []
+    stopped = np.zeros(len(seeds), dtype=bool)
+    for _ in range(_INIT_MAX_STEPS):
+        u = streams.next()
+        a = np.minimum((u[:, 0] * model.num_actions).astype(np.int64), model.num_actions - 1)
+        s, r, term = model.sample(s, a, u[:, 1])
+        rewards.append(r)
+        terminals.append(term)
+        stopped |= (r != 0) | term
+        if stopped.all():
+            break
+    return first_reward_init(
+        np.stack(rewards), np.stack(terminals), model.gamma, bool(model.terminal.any())
+    )
 
 
 def random_trajectory(model: TabularModel, seeds: list[int], steps: int) -> dict[str, np.ndarray]:
@@ -332,7 +481,8 @@ def learn_on_trajectory(
     steps = traj["state"].shape[0]
     tensors = {k: torch.from_numpy(v) for k, v in traj.items()}
     tensors["reward"] = tensors["reward"].to(agent.dtype)
-    streams = SeedStreams(seeds, _UPDATE, 1) if agent.needs_update_noise else None
+    width = agent.update_noise_width
+    streams = SeedStreams(seeds, _UPDATE, width) if width else None
     q_star_t = torch.from_numpy(q_star)
     mask_t = torch.from_numpy(mask)
     record, rmse, sum_q = [], [], []
@@ -346,7 +496,7 @@ def learn_on_trajectory(
 
     _record(0)
     for t in range(steps):
-        u = None if streams is None else torch.from_numpy(streams.next()[:, 0])
+        u = None if streams is None else torch.from_numpy(streams.next())
         agent.update(
             tensors["state"][t],
             tensors["action"][t],
@@ -388,12 +538,17 @@ def _greedy_is_optimal(q: np.ndarray, model: TabularModel, v_star0: float) -> np
     return v0 >= v_star0 - _OPTIMAL_TOL * max(1.0, abs(v_star0))
 
 
-def _evaluate(q: np.ndarray, dom: Domain, streams: SeedStreams, episodes: int) -> np.ndarray:
-    """[B] mean undiscounted return of greedy episodes (random tie-breaking), bounded length."""
+def _evaluate(
+    q: np.ndarray, dom: Domain, streams: SeedStreams, episodes: int, epsilon: float
+) -> np.ndarray:
+    """[B] mean undiscounted return of semi-greedy episodes, at most `dom.bound` steps each.
+
+    Actions are epsilon-greedy on q (random tie-breaking); an episode also ends at a terminal.
+    """
     import numpy as np
     import torch
 
-    from adfq.tabular.exploration import greedy
+    from adfq.tabular.exploration import epsilon_greedy
 
     model = dom.model
     n_b, n_a = q.shape[0], model.num_actions
@@ -403,7 +558,9 @@ def _evaluate(q: np.ndarray, dom: Domain, streams: SeedStreams, episodes: int) -
     done = np.zeros(n_b * episodes, dtype=bool)
     for _ in range(dom.bound):
         u = streams.next().reshape(n_b * episodes, n_a + 2)
-        a = greedy(torch.from_numpy(q[rows, s]), torch.from_numpy(u[:, : n_a + 1])).numpy()
+        a = epsilon_greedy(
+            torch.from_numpy(q[rows, s]), torch.from_numpy(u[:, : n_a + 1]), epsilon
+        ).numpy()
         nxt, r, term = model.sample(s, a, u[:, n_a + 1])
         ret += np.where(done, 0.0, r)
         done |= term
@@ -419,6 +576,7 @@ def learn_online(
     eval_every: int,
     eval_episodes: int,
     advance: Any = None,
+    eval_epsilon: float = 0.05,
 ) -> dict[str, np.ndarray]:
     """Learn with the agent's behaviour policy; evaluate every `eval_every` steps.
 
@@ -430,6 +588,7 @@ def learn_online(
         eval_every: evaluation period.
         eval_episodes: Monte Carlo episodes per seed per evaluation.
         advance: optional callable(n) for a progress bar.
+        eval_epsilon: epsilon of the semi-greedy evaluation policy.
 
     Returns:
         dict with "steps" [N], "eval_return" [N, B] and "optimal" [N, B] bool.
@@ -440,7 +599,8 @@ def learn_online(
     model = dom.model
     act_streams = SeedStreams(seeds, _ACT, agent.noise_width)
     env_streams = SeedStreams(seeds, _ENV, 1)
-    upd_streams = SeedStreams(seeds, _UPDATE, 1) if agent.needs_update_noise else None
+    width = agent.update_noise_width
+    upd_streams = SeedStreams(seeds, _UPDATE, width) if width else None
     eval_streams = SeedStreams(seeds, _EVAL, eval_episodes * (model.num_actions + 2))
     v_star0 = float(dom.q_star[model.initial_state].max())
     s = np.full(len(seeds), model.initial_state, dtype=np.int64)
@@ -449,7 +609,7 @@ def learn_online(
     def _record(t: int) -> None:
         q = agent.q_means().to(torch.float64).numpy()
         record.append(t)
-        returns.append(_evaluate(q, dom, eval_streams, eval_episodes))
+        returns.append(_evaluate(q, dom, eval_streams, eval_episodes, eval_epsilon))
         optimal.append(_greedy_is_optimal(q, model, v_star0))
 
     _record(0)
@@ -457,7 +617,7 @@ def learn_online(
         s_t = torch.from_numpy(s)
         a = agent.act(s_t, torch.from_numpy(act_streams.next()).to(agent.dtype))
         nxt, r, term = model.sample(s, a.numpy(), env_streams.next()[:, 0])
-        u = None if upd_streams is None else torch.from_numpy(upd_streams.next()[:, 0])
+        u = None if upd_streams is None else torch.from_numpy(upd_streams.next())
         agent.update(
             s_t, a, torch.from_numpy(r).to(agent.dtype), torch.from_numpy(nxt),
             torch.from_numpy(term), u,
@@ -553,6 +713,7 @@ def run(
     run_dir: Path | str | None = None,
     settings: TabularSettings | None = None,
     show_progress: bool = True,
+    **overrides: Any,
 ) -> Path:
     """Run the chapter-4 tabular experiments and write plots, curves and results.md.
 
@@ -562,12 +723,13 @@ def run(
         run_dir: output folder (default runs/tabular-<timestamp>/).
         settings: explicit sizes; overrides quick and seeds.
         show_progress: draw a rich progress bar.
+        overrides: `TabularSettings` fields replacing those of the quick / full sizes.
 
     Returns:
         The run folder.
 
     Raises:
-        ValueError: if seeds < 1.
+        ValueError: if seeds < 1 or an override is out of range.
     """
     import torch
 
@@ -575,7 +737,9 @@ def run(
         raise ValueError(f"seeds: must be >= 1 (got {seeds})")
     if settings is None:
         make = TabularSettings.quick if quick else TabularSettings.full
-        settings = make() if seeds is None else make(seeds)
+        settings = make(**overrides) if seeds is None else make(seeds, **overrides)
+    elif overrides:
+        settings = dataclasses.replace(settings, **overrides)
     out = (
         Path(run_dir)
         if run_dir is not None
@@ -640,11 +804,30 @@ def _run(settings: TabularSettings, out: Path, show_progress: bool) -> Path:
             fig45[key] = {}
             for algo in FIG45_ALGOS:
                 progress.update(task, description=f"Fig 4.5 {key} {algo}")
-                agent = _make_agent(algo, len(seed_list), model)
+                agent = _make_agent(
+                    algo, len(seed_list), model, settings, steps=settings.simple_steps, init=0.0
+                )
                 fig45[key][algo] = learn_on_trajectory(
                     agent, traj, seed_list, 1, q_star, mask, advance
                 )
             fig45[key]["q_star_sum"] = {"value": np.array(q_star[mask].sum())}
+
+        # Initial means: one per seed and domain, shared by every algorithm of a figure.
+        inits = {d.key: initial_means(d.model, seed_list, settings.init_mean) for d in domains}
+        offline_inits = {
+            d.key: initial_means(d.model, seed_list, settings.offline_init_mean) for d in domains
+        }
+
+        def make(algo: str, dom: Domain, offline: bool = False) -> TabularAgent:
+            return _make_agent(
+                algo,
+                len(seed_list),
+                dom.model,
+                settings,
+                steps=dom.steps,
+                stochastic=dom.stochastic,
+                init=(offline_inits if offline else inits)[dom.key],
+            )
 
         # Fig 4.7 (+ Fast ADFQ of Fig 4.9): RMSE on fixed random trajectories.
         fig47: dict[str, dict[str, dict[str, np.ndarray]]] = {}
@@ -657,7 +840,7 @@ def _run(settings: TabularSettings, out: Path, show_progress: bool) -> Path:
                 progress.update(task, description=f"Fig 4.7 {dom.key} {algo}")
                 n = ktd_steps(dom, algo)
                 part = {k: v[:n] for k, v in traj.items()}
-                agent = _make_agent(algo, len(seed_list), dom.model)
+                agent = make(algo, dom, offline=True)
                 fig47[dom.key][algo] = learn_on_trajectory(
                     agent, part, seed_list, record_every, dom.q_star, dom.eval_mask, advance
                 )
@@ -670,15 +853,15 @@ def _run(settings: TabularSettings, out: Path, show_progress: bool) -> Path:
             algos = FIG48_ALGOS + (FIG49_ALGOS if dom.key.startswith("maze") else ())
             for algo in algos:
                 progress.update(task, description=f"Fig 4.8 {dom.key} {algo}")
-                agent = _make_agent(algo, len(seed_list), dom.model)
                 fig48[dom.key][algo] = learn_online(
-                    agent,
+                    make(algo, dom),
                     dom,
                     seed_list,
                     ktd_steps(dom, algo),
                     eval_every,
                     settings.eval_episodes,
                     advance,
+                    settings.eval_epsilon,
                 )
     elapsed = time.perf_counter() - started
 
@@ -746,9 +929,18 @@ def _run(settings: TabularSettings, out: Path, show_progress: bool) -> Path:
     plt.close(fig)
 
     (out / "results.md").write_text(
-        _report(settings, domains, fig45, fig47, fig48, elapsed), encoding="utf-8"
+        _report(settings, domains, fig45, fig47, fig48, elapsed, inits), encoding="utf-8"
     )
     return out
+
+
+def _init_text(value: float | None) -> str:
+    if value is None:
+        return (
+            "from the first nonzero reward r of random exploration (r / (1 - gamma) in Loop, "
+            "r in Maze, 0 if an episode ends first)"
+        )
+    return f"{value:g}"
 
 
 def _report(
@@ -758,6 +950,7 @@ def _report(
     fig47: dict,
     fig48: dict,
     elapsed: float,
+    inits: dict[str, np.ndarray],
 ) -> str:
     """The markdown of results.md: tables, then the summary of the thesis's claims."""
     import numpy as np
@@ -770,9 +963,30 @@ def _report(
         f"steps, {settings.eval_episodes} episodes per seed; KTD-Q in Maze "
         f"{min(settings.ktd_maze_steps, settings.maze_steps)} steps. Wall time {elapsed:.0f} s.",
         "",
-        "Hyperparameters: ADFQ initial mean 0, variance 100, floor 1e-10, sigma_w^2 = 0; "
-        "Q-learning / Double Q alpha0 = 0.5, n0 = 100; epsilon = 0.1; Boltzmann temperature 0.1; "
-        "KTD-Q P0 = 10 I, P_n = 1, P_v = 0, kappa = 0.",
+        "Hyperparameters (defaults: the author's tabular code, coco66/ADFQ `classic_adfq`): "
+        "initial means / Q-values of ADFQ, Q-learning and Double Q (terminal states 0): "
+        f"online (Fig 4.8) {_init_text(settings.init_mean)}, per domain mean over seeds "
+        + ", ".join(f"{k} {v.mean():.3g}" for k, v in inits.items())
+        + f"; fixed trajectories (Fig 4.7) {_init_text(settings.offline_init_mean)}"
+        + f". ADFQ variance {settings.init_var:g}, floor {settings.var_floor:g} on stored "
+        f"variances; in the stochastic domains only: TD noise sigma_w^2 = {settings.td_noise:g}"
+        + (" / (1 + visits(s, a))" if settings.noise_decay else "")
+        + (
+            f" and replay of the current (s, a) ({settings.replay_size} stored per pair, "
+            f"{settings.replay_batch} posteriors from one prior, averaged)"
+            if settings.replay_size
+            else ", no replay"
+        )
+        + f". epsilon = {settings.epsilon:g}; Q-learning / Double Q alpha0 = "
+        f"{settings.q_alpha0:g}, n0 = "
+        + ", ".join(f"{settings.n0(n):g} (T_H {n})" for n in sorted({d.steps for d in domains}))
+        + "; Boltzmann temperature 0.1; KTD-Q P0 = 10 I, P_n = 1, P_v = 0, kappa = 0, initial "
+        "mean 0. Fig 4.5: initial values 0, no noise or replay.",
+        "",
+        f"Evaluation (Fig 4.8): epsilon-greedy (epsilon = {settings.eval_epsilon:g}) on the means, "
+        f"{settings.eval_episodes} episodes per seed every T_H/{settings.eval_points} steps; "
+        "each episode ends at a terminal state or after the step bound ceil(1.5 x optimal path "
+        "length): " + ", ".join(f"{d.key} {d.bound}" for d in domains) + " steps.",
         "",
         "## Fig 4.7 / 4.9: RMSE to Q* on fixed random trajectories",
         "",
@@ -798,10 +1012,12 @@ def _report(
         "",
         "## Fig 4.8 / 4.9: steps to an optimal greedy policy (online learning)",
         "",
-        "mean ± std over the seeds that reached it (reached / seeds); final evaluation return "
-        "in brackets (optimal: "
+        "Exact check: first evaluation step from which the greedy policy stays optimal; "
+        "mean ± std over the seeds that reached it (reached / seeds); in brackets the final "
+        "semi-greedy evaluation return, the plotted value (return of the optimal path: "
         + ", ".join(f"{d.key} {d.optimal_return:g}" for d in domains)
-        + ")",
+        + "; the semi-greedy policy's mean is a little lower). Maze: the author's own code "
+        "reaches the optimum only near the end of 30 000 steps; `--maze-steps` runs longer.",
         "",
         "| algorithm | " + " | ".join(d.key for d in domains) + " |",
         "|---" * (len(domains) + 1) + "|",
@@ -910,7 +1126,85 @@ def command(
     run_dir: Annotated[
         Path | None, typer.Option("--run-dir", help="Output folder (default runs/tabular-<time>).")
     ] = None,
+    maze_steps: Annotated[
+        int | None,
+        typer.Option("--maze-steps", min=1, help="T_H in Maze (default 30 000; 400 quick)."),
+    ] = None,
+    init_mean: Annotated[
+        float | None,
+        typer.Option(
+            "--init-mean",
+            help="Initial means / Q (e.g. 0.001, the author's run scripts); "
+            "default: the first-nonzero-reward rule.",
+        ),
+    ] = None,
+    offline_init_mean: Annotated[
+        float | None,
+        typer.Option(
+            "--offline-init-mean",
+            help="Initial means / Q on the fixed trajectories of Fig 4.7 (default 0.001).",
+        ),
+    ] = 0.001,
+    offline_rule: Annotated[
+        bool,
+        typer.Option("--offline-rule", help="Fig 4.7: use the first-reward rule instead."),
+    ] = False,
+    var_floor: Annotated[
+        float, typer.Option("--var-floor", help="ADFQ's floor on stored variances.")
+    ] = 1e-5,
+    td_noise: Annotated[
+        float, typer.Option("--td-noise", help="ADFQ's sigma_w^2 in the stochastic domains.")
+    ] = 0.001,
+    noise_decay: Annotated[
+        bool,
+        typer.Option("--noise-decay/--no-noise-decay", help="Divide the TD noise by 1 + visits."),
+    ] = True,
+    replay_size: Annotated[
+        int,
+        typer.Option(
+            "--replay-size", help="ADFQ's per-(s, a) replay in stochastic domains (0: off)."
+        ),
+    ] = 200,
+    replay_batch: Annotated[
+        int, typer.Option("--replay-batch", help="Replayed transitions averaged per update.")
+    ] = 20,
+    epsilon: Annotated[
+        float, typer.Option("--epsilon", help="Epsilon of the epsilon-greedy behaviour.")
+    ] = 0.1,
+    eval_epsilon: Annotated[
+        float, typer.Option("--eval-epsilon", help="Epsilon of the semi-greedy evaluation.")
+    ] = 0.05,
+    q_alpha0: Annotated[
+        float, typer.Option("--q-alpha0", help="Q-learning / Double Q alpha0.")
+    ] = 0.5,
+    q_n0: Annotated[
+        float | None,
+        typer.Option(
+            "--q-n0", help="Learning-rate offset n0 (default 0.01 T_H / (alpha0 - 0.01))."
+        ),
+    ] = None,
 ) -> None:
     """Reproduce the chapter-4 tabular figures (4.5, 4.7, 4.8, 4.9) and results.md."""
-    out = run(quick=quick, seeds=seeds, run_dir=run_dir)
+    overrides: dict[str, Any] = {
+        "init_mean": init_mean,
+        "offline_init_mean": None if offline_rule else offline_init_mean,
+        "var_floor": var_floor,
+        "td_noise": td_noise,
+        "noise_decay": noise_decay,
+        "replay_size": replay_size,
+        "replay_batch": replay_batch,
+        "epsilon": epsilon,
+        "eval_epsilon": eval_epsilon,
+        "q_alpha0": q_alpha0,
+        "q_n0": q_n0,
+    }
+    if maze_steps is not None:
+        overrides["maze_steps"] = maze_steps
+    make = TabularSettings.quick if quick else TabularSettings.full
+    try:
+        settings = make(**overrides) if seeds is None else make(seeds, **overrides)
+    except ValueError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from err
+    out = run(run_dir=run_dir, settings=settings)
     typer.echo(f"results: {out / 'results.md'}")

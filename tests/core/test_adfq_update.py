@@ -336,3 +336,35 @@ def test_update_is_finite_for_extreme_inputs(case):
         assert mean.dtype == dtype
         assert bool(torch.isfinite(mean).all()) and bool(torch.isfinite(var).all())
         assert bool((var >= VAR_FLOOR * 0.999).all())
+
+
+def test_var_floor_bounds_stored_variances_not_the_scaled_next_variance():
+    """With next variances at the floor, gamma^2 var' sits below it; the update must use it as
+    is (the author floors the output only), so the mean equals the one under a lower floor."""
+    args = (
+        _one(1.0),
+        _one(1e-5),
+        _one([1.0, 1.0 + 2e-3]),
+        _one([1e-5, 1e-5]),
+        _one(0.05),
+        0.95,
+        torch.tensor([False]),
+    )
+    for fn in (adfq_update, fast_adfq_update):
+        mean, var = fn(*args, var_floor=1e-5)
+        low_mean, low_var = fn(*args, var_floor=1e-12)
+        assert mean.item() == low_mean.item()
+        assert var.item() == max(1e-5, low_var.item()) and low_var.item() < 1e-5
+        # Flooring gamma^2 var' at 1e-5 (var' = 1e-5 / 0.9025) would move the mean.
+        clamped = (*args[:3], _one([1e-5 / 0.9025] * 2), *args[4:])
+        assert abs(fn(*clamped, var_floor=1e-5)[0].item() - mean.item()) > 1e-7
+
+
+def test_zero_discount_and_tiny_next_variances_stay_finite():
+    for gamma in (0.0, 1e-8):
+        mean, var = adfq_update(
+            _one(0.0), _one(1e-10), _one([1.0, 5.0]), _one([1e-10, 1e-10]), _one(2.0),
+            gamma, torch.tensor([False]),
+        )  # fmt: skip
+        assert math.isfinite(mean.item()) and var.item() >= VAR_FLOOR
+        assert mean.item() == pytest.approx(2.0, abs=1e-6)  # the exact target r dominates

@@ -9,6 +9,7 @@ import torch
 from adfq.core import adfq_update
 from adfq.tabular import exploration
 from adfq.tabular.agents import ADFQAgent, DoubleQAgent, QLearningAgent
+from adfq.tabular.initial import first_reward_init
 from adfq.tabular.ktd import KTDQAgent
 from envs.classic.loop import loop_model
 from services.reproduce.tabular import (
@@ -79,15 +80,16 @@ def test_adfq_update_is_the_core_function() -> None:
         r,
         0.9,
         term,
+        var_floor=1e-5,
     )
     agent.update(s, a, r, s2, term)
     torch.testing.assert_close(agent.means[[0, 1], s, a], want_m)
     torch.testing.assert_close(agent.variances[[0, 1], s, a], want_v)
-    assert agent.variances.min() >= 1e-10 and float(agent.variances[0, 1, 0]) == 0.3
+    assert agent.variances.min() >= 1e-5 and float(agent.variances[0, 1, 0]) == 0.3
 
 
 def test_q_learning_rate_schedule() -> None:
-    agent = QLearningAgent(1, 2, 2, 0.9, n0=10.0)
+    agent = QLearningAgent(1, 2, 2, 0.9, n0=10.0, init_value=0.0)
     one = torch.ones(1, dtype=torch.float64)
     zero, yes = torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.bool)
     agent.update(zero, zero, one, zero, yes)
@@ -98,7 +100,7 @@ def test_q_learning_rate_schedule() -> None:
 
 
 def test_double_q_updates_one_table_per_coin() -> None:
-    agent = DoubleQAgent(2, 2, 2, 0.9)
+    agent = DoubleQAgent(2, 2, 2, 0.9, init_value=0.0)
     s = torch.zeros(2, dtype=torch.long)
     r = torch.ones(2, dtype=torch.float64)
     agent.update(s, s, r, s + 1, torch.zeros(2, dtype=torch.bool), torch.tensor([0.1, 0.9]))
@@ -180,9 +182,13 @@ def test_batch_of_seeds_equals_seeds_one_at_a_time(algo: str) -> None:
 
     model = loop_model(True)
     dom = make_domain("loop-stoch", "Loop", model, loop_model(False), 200)
-    batched = learn_online(_make_agent(algo, 3, model), dom, SEEDS, 200, 50, 2)
+    init = np.array([20.0, 40.0, 20.0])
+    batched = learn_online(
+        _make_agent(algo, 3, model, stochastic=True, init=init), dom, SEEDS, 200, 50, 2
+    )
     for b, seed in enumerate(SEEDS):
-        single = learn_online(_make_agent(algo, 1, model), dom, [seed], 200, 50, 2)
+        one = _make_agent(algo, 1, model, stochastic=True, init=init[b : b + 1])
+        single = learn_online(one, dom, [seed], 200, 50, 2)
         np.testing.assert_allclose(single["eval_return"][:, 0], batched["eval_return"][:, b])
         np.testing.assert_array_equal(single["optimal"][:, 0], batched["optimal"][:, b])
 
@@ -246,3 +252,113 @@ def test_bad_arguments_raise() -> None:
         QLearningAgent(2, 2, 2, 0.9).act(torch.zeros(3, dtype=torch.long), torch.rand(3, 3))
     with pytest.raises(ValueError, match="obs_noise"):
         KTDQAgent(1, 2, 2, 0.9, obs_noise=0.0)
+
+
+def test_first_reward_rule() -> None:
+    r = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [1.0, 5.0, 3.0, 0.0]])
+    term = np.array([[False, False, False, False], [False, False, True, False], [True] * 4])
+    # Seed 0: r = 1 on the step that ends the episode; 1: first r = 2; 2: the episode ends
+    # first; 3: nothing within T.
+    np.testing.assert_allclose(first_reward_init(r, term, 0.9, episodic=True), [1.0, 2.0, 0, 0])
+    continuing = first_reward_init(r, np.zeros_like(term), 0.9, episodic=False)
+    np.testing.assert_allclose(continuing, [10.0, 20.0, 30.0, 0.0])
+    with pytest.raises(ValueError, match="gamma"):
+        first_reward_init(r, term, 1.0, episodic=True)
+
+
+def test_initial_means_per_domain_and_terminal_states_at_zero() -> None:
+    from envs.classic.maze import maze_model
+    from services.reproduce.tabular import TabularSettings, _make_agent, initial_means
+
+    settings = TabularSettings.quick()
+    loop_init = initial_means(loop_model(False), SEEDS, None)
+    assert np.isin(loop_init.round(9), [20.0, 40.0]).all()  # r in {1, 2}, r / (1 - 0.95)
+    maze = maze_model(False)
+    maze_init = initial_means(maze, SEEDS, None)
+    assert set(maze_init.tolist()) <= {0.0, 1.0, 2.0, 3.0}  # episodic: r itself (flags)
+    maze_init[:] = (1.0, 2.0, 3.0)
+    for algo in ("ADFQ-TS", "Q-learning-eps", "Double Q-eps"):
+        q = _make_agent(algo, 3, maze, settings, init=maze_init).q_means()
+        assert float(q[:, maze.terminal].abs().max()) == 0.0
+        torch.testing.assert_close(q[:, maze.initial_state, 0], torch.tensor(maze_init))
+    assert (initial_means(maze, SEEDS, 0.001) == 0.001).all()
+
+
+def test_td_noise_decays_with_visits() -> None:
+    agent = ADFQAgent(1, 2, 2, 0.9, noise_var=0.001, init_mean=0.0)
+    s, a = torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.long)
+    r, no = torch.ones(1, dtype=torch.float64), torch.zeros(1, dtype=torch.bool)
+    for visit in (1, 2, 3):
+        args = (agent.means[0, 0, 1:2].clone(), agent.variances[0, 0, 1:2].clone())
+        nxt = (agent.means[0, 0][None].clone(), agent.variances[0, 0][None].clone())
+        want = adfq_update(*args, *nxt, r, 0.9, no, 0.001 / (1 + visit), var_floor=1e-5)
+        agent.update(s, a, r, s, no)
+        torch.testing.assert_close(agent.means[0, 0, 1:2], want[0], rtol=1e-12, atol=0)
+        torch.testing.assert_close(agent.variances[0, 0, 1:2], want[1], rtol=1e-12, atol=0)
+    torch.testing.assert_close(
+        agent.td_noise(torch.tensor([0.0, 9.0])), torch.tensor([0.001, 0.0001])
+    )
+    flat = ADFQAgent(1, 2, 2, 0.9, noise_var=0.001, noise_decay=False)
+    torch.testing.assert_close(flat.td_noise(torch.tensor([9.0])), torch.tensor([0.001]))
+
+
+def test_replay_averages_posteriors_of_the_current_pair() -> None:
+    """Each update draws K stored transitions of the current (s, a) and averages K posteriors
+    computed from the same prior; the memory keeps the last `replay_size` transitions."""
+    k, size = 20, 3
+    agent = ADFQAgent(2, 3, 2, 0.9, init_mean=0.0, replay_size=size, replay_batch=k)
+    agent.means[:, 1] = torch.tensor([1.0, 3.0], dtype=torch.float64)
+    agent.means[:, 2] = torch.tensor([-2.0, 0.5], dtype=torch.float64)
+    agent.variances[:, 2] = 0.5
+    s, a = torch.zeros(2, dtype=torch.long), torch.ones(2, dtype=torch.long)
+    no = torch.zeros(2, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(0)
+    history = [(0.0, 1, False), (5.0, 2, False), (-1.0, 1, True), (2.0, 2, False)]
+    for step, (rew, nxt, term) in enumerate(history):
+        u = torch.rand(2, k, generator=gen, dtype=torch.float64)
+        prior = (agent.means[:, 0, 1].clone(), agent.variances[:, 0, 1].clone())
+        # Ring buffer: slot j holds the latest transition whose index is j modulo `size`.
+        seen = history[: step + 1]
+        stored = [
+            seen[j + size * ((len(seen) - 1 - j) // size)] for j in range(min(size, len(seen)))
+        ]
+        idx = (u * len(stored)).long()
+        rewards = torch.tensor([[stored[i][0] for i in row] for row in idx.tolist()])
+        nexts = torch.tensor([[stored[i][1] for i in row] for row in idx.tolist()])
+        terms = torch.tensor([[stored[i][2] for i in row] for row in idx.tolist()])
+        rows = torch.arange(2)[:, None].expand(2, k)
+        want_m, want_v = adfq_update(
+            prior[0].repeat_interleave(k),
+            prior[1].repeat_interleave(k),
+            agent.means[rows, nexts].reshape(-1, 2),
+            agent.variances[rows, nexts].reshape(-1, 2),
+            rewards.reshape(-1).double(),
+            0.9,
+            terms.reshape(-1),
+            var_floor=1e-5,
+        )
+        agent.update(
+            s, a, torch.full((2,), rew, dtype=torch.float64), torch.full((2,), nxt), no | term, u
+        )
+        torch.testing.assert_close(agent.means[:, 0, 1], want_m.view(2, k).mean(1))
+        torch.testing.assert_close(agent.variances[:, 0, 1], want_v.view(2, k).mean(1))
+    assert agent.update_noise_width == k
+    with pytest.raises(ValueError, match="replay_batch"):
+        agent.update(s, a, torch.zeros(2, dtype=torch.float64), s, no, torch.rand(2, 3))
+
+
+def test_variance_floor_holds_on_stored_variances() -> None:
+    agent = ADFQAgent(1, 2, 2, 0.9, var_floor=1e-5, init_mean=0.0)
+    zero, r = torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.float64)
+    for _ in range(200):
+        agent.update(zero, zero, r, zero + 1, torch.ones(1, dtype=torch.bool))
+    assert float(agent.variances[0, 0, 0]) == 1e-5
+
+
+def test_thompson_is_uniform_when_means_tie() -> None:
+    n = 20_000
+    u = torch.rand(n, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    means = torch.full((n, 2), 4.0, dtype=torch.float64)
+    variances = torch.tensor([[1e-12, 100.0]], dtype=torch.float64).expand(n, 2)
+    freq = torch.bincount(exploration.thompson(means, variances, u), minlength=2) / n
+    torch.testing.assert_close(freq, torch.tensor([0.5, 0.5]), atol=0.015, rtol=0)
