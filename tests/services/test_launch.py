@@ -193,3 +193,29 @@ def test_flow_control_paces_actors_to_the_learner_and_drops_nothing(tmp_path):
     actors = stats_records(run_dir, "actor")
     assert max(a.get("waited_s", 0) for a in actors) > 0  # the limiter did hold the actors back
     assert max(a.get("in_flight", 0) for a in actors) <= 2
+
+
+def test_a_killed_launcher_leaves_no_orphans(tmp_path):
+    """kill -9 the launcher: every service gets SIGTERM (parent-death signal) and stops."""
+    run_dir = tmp_path / "run"
+    run_dir.parent.mkdir(exist_ok=True)
+    proc = start_launch(run_dir, "--actors", "1", "--preset", "cartpole", "--minutes", "4", *FAST)
+    state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
+    pids = [s["pid"] for s in state["services"].values()]
+    wait_for(lambda: _stats(state, "learner/0"), 90, "the services to come up")
+    proc.kill()
+    proc.wait(timeout=10)
+
+    def all_gone() -> bool:
+        alive = 0
+        for pid in pids:
+            try:
+                os.kill(pid, 0)
+                alive += 1
+            except ProcessLookupError:
+                pass
+        return alive == 0
+
+    wait_for(all_gone, 60, "every service to stop after the launcher was killed")
+    # They stopped cleanly (SIGTERM): the learner wrote its final checkpoint.
+    assert "checkpoint at step" in (run_dir / "logs" / "learner-0.log").read_text()
