@@ -348,13 +348,14 @@ class Launcher:
             return (
                 f"{_fmt(s.get('steps_per_s'))} steps/s",
                 f"version {s.get('version', '-')} ({_fmt(behind)} behind)  "
-                f"return(100) {_fmt(s.get('return_mean_100'))}",
+                f"return(100) {_fmt(s.get('return_mean_100'))}  in flight "
+                f"{_fmt(s.get('in_flight'))}  waited {_fmt(s.get('waited_s'))} s",
             )
         if child.role == "replay":
             return (
                 f"+{_fmt(s.get('insert_per_s'))}/s  -{_fmt(s.get('sample_per_s'))}/s",
-                f"size {s.get('size', 0)}  gaps {s.get('gaps', 0)}  "
-                f"rejected {s.get('rejected', 0)}",
+                f"size {s.get('size', 0)}  held {s.get('pending_batches', 0)}  gaps "
+                f"{s.get('gaps', 0)}  rejected {s.get('rejected', 0)}",
             )
         if child.role == "learner":
             return (

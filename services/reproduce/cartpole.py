@@ -4,9 +4,11 @@ CartPole-v0, ADFQ-egreedy, ADFQ-TS, DQN, Double DQN) and the overestimation pict
 
 Protocol (thesis): 200 000 env steps, evaluation every 2000 steps for 5 episodes with
 epsilon = 0.05 on the greedy policy, 5 seeds; OpenAI-baselines defaults (Adam lr 1e-3, batch 32,
-replay 50 000, learning starts 1000, train every step, hard target update every 500, epsilon
-annealed 1.0 -> 0.01 over the first 10 % of steps, gamma 0.99, Huber loss, gradient norm clip
-10), one hidden layer of 64 ReLU units, ADFQ sigma0 = 30 (appendix E.2). ``--quick`` is a smoke
+replay 50 000, learning starts 1000, train every step, hard target update every 500, gamma 0.99,
+Huber loss, gradient norm clip 10), one hidden layer of 64 ReLU units, ADFQ sigma0 = 30
+(appendix E.2); where the thesis is silent, the author's run_mlp.py (the ``cartpole`` presets):
+epsilon annealed 1.0 -> 0.02 over the first 10 % of steps, ADFQ mu0 = 1 and variance floor
+(varth) 1e-5. ``--quick`` is a smoke
 run (1 seed, 3000 steps, evaluation every 500 steps on 2 episodes).
 
 Outputs in the run folder: ``fig5_3_cartpole.png`` (mean +- std over seeds, moving average of
@@ -211,7 +213,8 @@ def _hyperparameters(cfg) -> str:
             f"update every {lc.target_update_every} updates, gradient-norm clip {lc.grad_clip}",
             f"- gamma {a.gamma}; epsilon {a.eps_start} -> {a.eps_end} over the first "
             f"{a.eps_fraction:.0%} of steps; Huber delta {a.huber_delta}; ADFQ loss on "
-            f"{'rho = -log sigma' if a.loss_on == 'rho' else 'sigma'}, noise_var {a.noise_var}",
+            f"{'rho = -log sigma' if a.loss_on == 'rho' else 'sigma'}, noise_var {a.noise_var}, "
+            f"variance floor {a.var_floor:g}",
             f"- evaluation every {ev.every_steps} steps, {ev.episodes} fixed-seed episodes, "
             f"epsilon {ev.eps} on the greedy policy (argmax mu for ADFQ)",
             "- 'reached 200' means the mean evaluation return is 200 (every episode hit the "
