@@ -250,7 +250,7 @@ class EvaluatorConfig(_Model):
         ge=0,
         le=1000,
         description="chapter-7 envs: episodes per protocol set (in-sight J at q = 0.02, "
-        "navigation discovery on training maps) at each evaluation, greedy; 0: returns only",
+        "navigation discovery on training maps) at each evaluation, with eps; 0: returns only",
     )
 
 

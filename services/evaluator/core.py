@@ -8,7 +8,8 @@ beyond the time limit is not counted). The episode seeds and the policy's random
 same at every evaluation, so two evaluations of the same weights give the same numbers.
 
 On the chapter-7 tracking envs it also runs a slice of the section 7.4.3 protocol on fixed
-seeds (``evaluator.protocol_episodes`` per set, greedy on the means): the normalised
+seeds (``evaluator.protocol_episodes`` per set, epsilon-greedy on the means with
+``evaluator.eps``): the normalised
 information J-bar of the in-sight set at q = 0.02 and the discovery rate and collision
 attempts of the navigation set on training maps, so a live run shows whether it learns to
 track and to find a target; ``adfq-train reproduce tracking`` runs the whole protocol.
@@ -37,17 +38,22 @@ PROTOCOL_SETS = {"in-sight/q=0.02": "insight", "navigation/train": "navigation"}
 """Chapter-7 sets of the live evaluation -> the prefix of their result keys."""
 
 
-class _GreedyPolicy:
-    """``act(obs)`` = argmax of the network's means, the protocol's evaluation policy."""
+class _NetworkPolicy:
+    """``act(obs)``: epsilon-greedy on the network's means (the protocol's evaluation policy).
 
-    def __init__(self, net: torch.nn.Module) -> None:
+    Epsilon (the author's ``test_eps``, 0.05) matters here: a purely greedy policy repeats one
+    bad choice against a wall for the rest of a tracking episode.
+    """
+
+    def __init__(self, net: torch.nn.Module, policy: Policy) -> None:
         self.net = net
+        self.policy = policy
 
     def act(self, obs: Any) -> int:
         with torch.no_grad():
             out = self.net(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
         values = out[0] if isinstance(out, tuple) else out
-        return int(values[0].argmax())
+        return int(self.policy(values, 0)[0])
 
 
 class EvaluatorCore:
@@ -96,8 +102,13 @@ class EvaluatorCore:
         def make(**kwargs: Any) -> gym.Env:
             return gymnasium.make(f"envs:{self.cfg.env.id}", **{**self.cfg.env.kwargs, **kwargs})
 
+        policy = Policy(
+            "egreedy",
+            seed=derive_seed(self.cfg.seed, "eval-protocol-policy"),
+            fixed_eps=self.cfg.evaluator.eps,
+        )
         rows = evaluate(
-            {"learner": _GreedyPolicy(self.net)},
+            {"learner": _NetworkPolicy(self.net, policy)},
             self.protocol_sets,
             make_env=make,
             progress=False,
