@@ -26,6 +26,7 @@ __all__ = [
     "AlgoConfig",
     "EnvConfig",
     "EvaluatorConfig",
+    "LaunchConfig",
     "LearnerConfig",
     "NetConfig",
     "PRESETS",
@@ -267,6 +268,18 @@ class TransportConfig(_Model):
     multicast_scouting: bool = Field(default=False, description="discover peers by UDP multicast")
 
 
+class LaunchConfig(_Model):
+    """How `adfq-train launch` supervises the services of a run on one machine."""
+
+    max_start_failures: int = Field(
+        default=5,
+        ge=1,
+        le=1000,
+        description="a service that exits this many times in a row before it is ready (its "
+        "first stats) stops the launch with exit 1 and its last error line",
+    )
+
+
 class RunConfig(_Model):
     """One training run: everything a service, the inline trainer or reproduce needs."""
 
@@ -289,6 +302,7 @@ class RunConfig(_Model):
     learner: LearnerConfig = Field(default_factory=LearnerConfig, description="learner")
     evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig, description="evaluator")
     transport: TransportConfig = Field(default_factory=TransportConfig, description="transport")
+    launch: LaunchConfig = Field(default_factory=LaunchConfig, description="supervision")
 
     def replay_schedule(self) -> ReplayConfig:
         """The replay section with the learner's schedule filled in where it is None.

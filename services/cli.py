@@ -170,7 +170,13 @@ def launch(
             typer.echo(f"--run-dir: {run_dir} holds a run already; add --resume", err=True)
             raise typer.Exit(2)
     from services.launch import launch as run_launch
+    from services.preflight import problems
 
+    found = problems(cfg, run_dir)
+    if found:
+        for line in found:
+            typer.echo(f"launch: {line}", err=True)
+        raise typer.Exit(2)
     if steps is None and minutes is None:
         steps = cfg.learner.total_steps
     raise typer.Exit(run_launch(cfg, run_dir, actors, steps=steps, minutes=minutes))

@@ -46,6 +46,8 @@ class Child:
     log_path: Path
     proc: subprocess.Popen | None = None
     restarts: int = 0
+    start_failures: int = 0
+    ready: bool = False
     backoff_s: float = BACKOFF_START_S
     restart_at: float | None = None
     started_at: float = 0.0
@@ -66,6 +68,15 @@ class Child:
             )
         self.started_at = time.monotonic()
         self.restart_at = None
+        self.ready = False
+
+    def last_error(self) -> str:
+        """The last non-empty line of the service's log (its traceback's final line)."""
+        try:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -119,6 +130,7 @@ class Launcher:
         self.stats: dict[str, dict[str, Any]] = {}
         self.last_eval: dict[str, Any] = {}
         self.reason = ""
+        self.exit_code = 0
         self.budget_spent = False
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
@@ -154,6 +166,7 @@ class Launcher:
             },
         }
         tmp = self.run_dir / "launch.json.tmp"
+        tmp.touch(mode=0o600)
         tmp.write_text(json.dumps(state, indent=2))
         tmp.replace(self.run_dir / "launch.json")
 
@@ -171,7 +184,7 @@ class Launcher:
                 self._watch_plain()
         finally:
             self.shutdown()
-        return 0
+        return self.exit_code
 
     def _tick(self) -> None:
         self._collect()
@@ -207,7 +220,11 @@ class Launcher:
                 msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
             except wire.WireError:
                 continue
-            self.stats[f"{msg.role}/{msg.service_id}"] = msg.values
+            name = f"{msg.role}/{msg.service_id}"
+            self.stats[name] = msg.values
+            for child in self.children:
+                if child.name == name and child.alive():
+                    child.ready, child.start_failures = True, 0
         for sample in self.eval_in.drain(limit=100):
             try:
                 msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
@@ -222,6 +239,16 @@ class Launcher:
                 continue
             if child.restart_at is None:
                 code = child.proc.returncode if child.proc else None
+                if not child.ready:
+                    child.start_failures += 1
+                if child.start_failures >= self.cfg.launch.max_start_failures:
+                    self.reason = (
+                        f"{child.name} failed {child.start_failures} times before it was "
+                        f"ready; last error: {child.last_error()} (log: {child.log_path})"
+                    )
+                    self.exit_code = 1
+                    self.stop.set()
+                    return
                 if now - child.started_at > 60.0:
                     child.backoff_s = BACKOFF_START_S
                 child.restart_at = now + child.backoff_s

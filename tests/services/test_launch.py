@@ -219,3 +219,21 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     wait_for(all_gone, 60, "every service to stop after the launcher was killed")
     # They stopped cleanly (SIGTERM): the learner wrote its final checkpoint.
     assert "checkpoint at step" in (run_dir / "logs" / "learner-0.log").read_text()
+
+
+def test_a_service_that_never_starts_stops_the_launch(tmp_path):
+    """The learner cannot start (no CUDA here): after max_start_failures, exit 1 with its error."""
+    run_dir = tmp_path / "run"
+    done = _launch(
+        run_dir,
+        "cartpole",
+        "adfq/StochasticCartPole-v0",
+        100_000,
+        "--set",
+        "learner.device=cuda",
+        "--set",
+        "launch.max_start_failures=2",
+    )
+    assert done.returncode == 1, done.stderr[-3000:]
+    assert "learner/0 failed 2 times before it was ready; last error:" in done.stderr
+    assert "(log: " in done.stderr

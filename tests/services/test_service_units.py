@@ -156,3 +156,50 @@ def test_bad_config_exits_2_naming_the_field(tmp_path, override, message):
     assert done.returncode == 2
     assert message in done.stderr
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "nosuch/Env-v0"], "env.id: 'nosuch/Env-v0' does not build"),
+        (
+            ["--env", "adfq/StochasticCartPole-v0"],  # the default preset's ATTN network
+            "net.body: 'attn' does not fit adfq/StochasticCartPole-v0 observations (4,)",
+        ),
+    ],
+)
+def test_preflight_refuses_a_run_that_cannot_start(tmp_path, args, message):
+    """Checked before any process starts: one line naming the field, exit 2."""
+    done = subprocess.run(
+        cli("launch", "--actors", "1", "--run-dir", str(tmp_path / "r"), *args),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "r" / "logs").exists()
+
+
+def test_preflight_refuses_a_truncated_checkpoint_on_resume(tmp_path):
+    from adfq.config import dump_toml
+    from services.learner.service import checkpoint_path
+
+    run_dir = tmp_path / "r"
+    cfg = load_config(None, ["learner.learning_starts=64"], base="cartpole")
+    run_dir.mkdir()
+    (run_dir / "config.toml").write_text(dump_toml(cfg))
+    path = checkpoint_path(run_dir)
+    path.parent.mkdir()
+    env_cfg = ActorCore(cfg, 0)
+    LearnerCore(cfg, env_cfg.observation_space, env_cfg.num_actions).checkpoint(path)
+    path.write_bytes(path.read_bytes()[:500])
+    done = subprocess.run(
+        cli("launch", "--run-dir", str(run_dir), "--resume"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert f"checkpoint {path}: does not load" in done.stderr
