@@ -111,9 +111,7 @@ def _run_service(
         main(run_dir, where)
 
 
-def _launch_overrides(
-    overrides: list[str] | None, env: str | None, steps: int | None
-) -> list[str]:
+def _launch_overrides(overrides: list[str] | None, env: str | None, steps: int | None) -> list[str]:
     """The `--set` list `launch` resolves its config with (`--env`, `--steps` folded in)."""
     out = list(overrides or [])
     if env is not None:
@@ -223,7 +221,11 @@ _add_service_command("evaluator", "Run the evaluator: evaluation episodes on the
 @app.command()
 def router(
     listen: Annotated[
-        list[str] | None, typer.Option("--listen", help="endpoint, e.g. tcp/0.0.0.0:7447")
+        list[str] | None,
+        typer.Option(
+            "--listen",
+            help="endpoint (default tcp/127.0.0.1:7447, loopback; tcp/0.0.0.0:7447 for all hosts)",
+        ),
     ] = None,
     connect: ConnectOpt = None,
 ) -> None:
@@ -236,7 +238,7 @@ def router(
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    endpoints = list(listen or ["tcp/0.0.0.0:7447"])
+    endpoints = list(listen or ["tcp/127.0.0.1:7447"])
     try:
         session = open_session("router", endpoints, list(connect or []), False)
     except ValueError as err:
