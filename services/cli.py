@@ -59,6 +59,9 @@ def _load(
 
     saved = run_dir / "config.toml" if run_dir is not None else None
     resumed = saved is not None and saved.exists()
+    if config is not None and not resumed and not config.is_file():
+        typer.echo(f"--config: {config} is not a TOML file", err=True)
+        raise typer.Exit(2)
     try:
         if resumed:
             return load_config(saved, overrides or [])
@@ -351,6 +354,9 @@ def _saved_policy(run_dir: Path):
     from services.reproduce.tracking import NetworkPolicy
 
     cfg = _load(None, None, run_dir)
+    if not cfg.env.id.startswith(("adfq/ATTN", "adfq/TargetTracking")):
+        typer.echo(f"--run-dir: render-episode draws tracking runs; this run is {cfg.env.id}")
+        raise typer.Exit(2)
     path = checkpoint_path(run_dir)
     if not path.exists():
         typer.echo(f"--run-dir: no learner checkpoint at {path}", err=True)

@@ -38,7 +38,11 @@ def show_status(connect: list[str], run: str, wait_s: float, as_json: bool = Fal
     from rich.console import Console
     from rich.table import Table
 
-    alive, stats = collect_status(connect, run, wait_s)
+    try:
+        alive, stats = collect_status(connect, run, wait_s)
+    except Exception as err:  # zenoh.ZError: nothing listens at the endpoint (run stopped)
+        print(f"status: cannot reach {', '.join(connect)} (is the run still going?): {err}")
+        return 1
     if as_json:
         print(json.dumps({"alive": alive, "stats": stats}))
         return 0 if alive else 1

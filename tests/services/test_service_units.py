@@ -203,3 +203,28 @@ def test_preflight_refuses_a_truncated_checkpoint_on_resume(tmp_path):
     )
     assert done.returncode == 2, done.stderr[-2000:]
     assert f"checkpoint {path}: does not load" in done.stderr
+
+
+def test_cli_mistakes_get_one_line_not_a_traceback(tmp_path):
+    """--config DIR, status of a stopped run, render-episode of a CartPole run."""
+    from adfq.config import dump_toml
+    from adfq.transport import local_endpoint
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(cli(*args), capture_output=True, text=True, timeout=120)
+
+    done = run("launch", "--config", str(tmp_path), "--run-dir", str(tmp_path / "r"))
+    assert done.returncode == 2 and "is not a TOML file" in done.stderr
+    stopped = tmp_path / "stopped"
+    stopped.mkdir()
+    endpoint = local_endpoint()  # a free port nobody listens on any more
+    (stopped / "launch.json").write_text(f'{{"run": "x", "endpoint": "{endpoint}"}}')
+    done = run("status", "--run-dir", str(stopped), "--wait", "0.5")
+    assert done.returncode == 1 and "cannot reach" in done.stdout
+    cartpole = tmp_path / "cartpole"
+    cartpole.mkdir()
+    (cartpole / "config.toml").write_text(dump_toml(load_config(None, base="cartpole")))
+    done = run("render-episode", "--run-dir", str(cartpole), "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and "draws tracking runs" in done.stdout
+    for output in (done.stdout, done.stderr):
+        assert "Traceback" not in output
