@@ -227,6 +227,11 @@ class LearnerConfig(_Model):
     checkpoint_every_s: float = Field(
         default=300.0, gt=0.0, description="seconds between checkpoints"
     )
+    checkpoint_every_updates: int = Field(
+        default=5000,
+        ge=1,
+        description="updates between checkpoints (besides the time period and the first update)",
+    )
     grad_clip: float = Field(
         default=10.0, ge=0.0, description="max global gradient norm; 0 disables"
     )

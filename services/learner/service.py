@@ -5,13 +5,20 @@ to `replay/sample`), so the update loop never waits on a network round trip. Eve
 `publish_every` updates the weights go out on `weights` (BLOCK, their own priority) and a
 queryable on the same key answers late joiners with the latest version. Priorities go
 back on `replay/priorities` when replay is prioritised. Checkpoints (weights, target,
-optimiser, step, version) are written periodically and on SIGTERM, and resumed on start,
-so versions only ever increase across restarts.
+optimiser, step, version) are written after the first update, every
+`learner.checkpoint_every_updates` updates or `checkpoint_every_s` seconds and on SIGTERM,
+and resumed on start. Versions only ever increase across restarts, even after kill -9: the
+learner reserves versions in blocks (`VERSION_BLOCK`) in a high-water file, written before it
+publishes a version from a new block, and a restarted learner continues above the last
+reservation, so actors that adopted a later version than the checkpoint's still take its
+weights.
 """
 
 from __future__ import annotations
 
 import itertools
+import json
+import os
 import queue
 import threading
 import time
@@ -25,11 +32,38 @@ from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
 CHECKPOINT_NAME = "learner.safetensors"
+HIGH_WATER_NAME = "versions-reserved.json"
+VERSION_BLOCK = 10_000
+"""Versions reserved at a time in the high-water file."""
 
 
 def checkpoint_path(run_dir: Path) -> Path:
     """Where a run's learner checkpoint lives."""
     return run_dir / "checkpoints" / CHECKPOINT_NAME
+
+
+def reserve_versions(path: Path, above: int) -> int:
+    """Record that versions up to ``above + VERSION_BLOCK`` may be published; returns it.
+
+    Written atomically and fsynced before any version of the block goes out.
+    """
+    reserved = above + VERSION_BLOCK
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        json.dump({"reserved": reserved}, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return reserved
+
+
+def reserved_versions(path: Path) -> int:
+    """The last reservation (0 when there is none or the file is unreadable)."""
+    try:
+        return int(json.loads(path.read_text())["reserved"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
 
 
 def env_spaces(cfg):
@@ -114,6 +148,13 @@ class LearnerService:
         if self.checkpoint_file.exists():
             self.core.restore(self.checkpoint_file)
             shell.log.info("resumed at step %d, version %d", self.core.step, self.core.version)
+        self.high_water_file = self.checkpoint_file.with_name(HIGH_WATER_NAME)
+        published = reserved_versions(self.high_water_file)
+        if published > self.core.version:
+            shell.log.info("versions continue above %d (reserved before a restart)", published)
+            self.core.version = published
+        self.reserved = reserve_versions(self.high_water_file, self.core.version)
+        self._checkpointed_step = self.core.step
         keys = shell.keys
         self.weights_pub = shell.own(declare_publisher(shell.session, keys.weights, WEIGHTS))
         self.priorities_pub = shell.own(
@@ -138,6 +179,8 @@ class LearnerService:
 
     def publish_weights(self) -> None:
         """Encode the current weights once; publish them and keep them for late joiners."""
+        if self.core.version >= self.reserved:
+            self.reserved = reserve_versions(self.high_water_file, self.core.version)
         msg = wire.Weights(self.core.version, self.core.step, self.core.state_dict())
         data = wire.encode(msg, self.shell.run)
         with self._latest_lock:
@@ -149,14 +192,13 @@ class LearnerService:
     def run(self) -> None:
         """Update until stopped, then checkpoint."""
         shell = self.shell
-        cfg = shell.cfg
         while not shell.stop.is_set():
             waited = time.monotonic()
             reply = self.prefetch.get(timeout=0.1)
             self.idle_s += time.monotonic() - waited
             if reply is not None:
                 self._learn(reply)
-            if time.monotonic() - self._last_checkpoint >= cfg.learner.checkpoint_every_s:
+            if self._checkpoint_due():
                 self.checkpoint()
             if shell.stats_due():
                 shell.publish_stats(self._stats())
@@ -184,9 +226,20 @@ class LearnerService:
         if self._unpublished and time.monotonic() - self._last_publish >= interval:
             self.publish_weights()
 
+    def _checkpoint_due(self) -> bool:
+        """After the first update, then every N updates or T seconds of updating."""
+        lc = self.shell.cfg.learner
+        since = self.core.step - self._checkpointed_step
+        if since <= 0:
+            return False
+        first = self._checkpointed_step == 0
+        timed = time.monotonic() - self._last_checkpoint >= lc.checkpoint_every_s
+        return first or timed or since >= lc.checkpoint_every_updates
+
     def checkpoint(self) -> None:
         self.core.checkpoint(self.checkpoint_file)
         self._last_checkpoint = time.monotonic()
+        self._checkpointed_step = self.core.step
         self.shell.log.info("checkpoint at step %d, version %d", self.core.step, self.core.version)
 
     def _stats(self) -> dict:

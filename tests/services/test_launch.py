@@ -237,3 +237,42 @@ def test_a_service_that_never_starts_stops_the_launch(tmp_path):
     assert done.returncode == 1, done.stderr[-3000:]
     assert "learner/0 failed 2 times before it was ready; last error:" in done.stderr
     assert "(log: " in done.stderr
+
+
+def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
+    """kill -9 before any timed checkpoint: it resumes from its first-update checkpoint and its
+    versions continue above everything it published, so the actors keep adopting them."""
+    run_dir = tmp_path / "run"
+    run_dir.parent.mkdir(exist_ok=True)
+    slow_checkpoints = ["--set", "learner.checkpoint_every_updates=1000000"]
+    proc = start_launch(
+        run_dir,
+        "--actors",
+        "1",
+        "--preset",
+        "cartpole",
+        "--minutes",
+        "4",
+        *FAST,
+        "--set",
+        "learner.checkpoint_every_s=3000",
+        *slow_checkpoints,
+    )
+    try:
+        state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
+        seen = wait_for(
+            lambda: (s := _stats(state, "actor/0")) and (s.get("version") or 0) > 50 and s,
+            120,
+            "the actor to adopt some versions",
+        )["version"]
+        state = _kill_and_await_restart(run_dir, state, "learner/0", signal.SIGKILL, 40)
+        wait_for(
+            lambda: (_stats(state, "actor/0") or {}).get("version", 0) > seen + 100,
+            90,
+            "the actor to adopt the restarted learner's weights",
+        )
+        log = (run_dir / "logs" / "learner-0.log").read_text()
+        assert "resumed at step" in log and "versions continue above" in log
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=120) == 0
