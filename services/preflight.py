@@ -2,17 +2,22 @@
 
 `adfq-train launch` calls `problems` first: the env id exists and builds, the network fits the
 env's observations (one forward pass), and on a resumed run the learner checkpoint and the
-replay snapshot load. Without it each failure would show up only as every service crashing
-and being restarted, with the reason buried in `logs/`.
+replay snapshot load (or, when the latest is damaged, the previous one). Without it each
+failure would show up only as every service crashing and being restarted, with the reason
+buried in `logs/`.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
+from adfq.atomic import load_latest, previous_path
 from adfq.config import RunConfig
 
 __all__ = ["problems"]
+
+_LOG = logging.getLogger("adfq.launch")
 
 
 def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
@@ -49,21 +54,22 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
             return [
                 f"net.body: {cfg.net.body!r} does not fit {cfg.env.id} observations {shape}: {err}"
             ]
-        found = []
-        checkpoint = checkpoint_path(run_dir)
-        if checkpoint.exists():
-            from services.learner.core import LearnerCore
+        from services.learner.core import LearnerCore
 
+        learner = LearnerCore(cfg, env.observation_space, int(space.n))
+        replay = ReplayCore(cfg.replay_schedule())
+        checks = (
+            ("checkpoint", checkpoint_path(run_dir), learner.restore),
+            ("replay snapshot", snapshot_path(run_dir), replay.restore),
+        )
+        found = []
+        for what, path, load in checks:
+            if not (path.exists() or previous_path(path).exists()):
+                continue
             try:
-                LearnerCore(cfg, env.observation_space, int(space.n)).restore(checkpoint)
+                load_latest(path, load, _LOG)
             except Exception as err:  # any unreadable file: safetensors, JSON, shapes
-                found.append(f"checkpoint {checkpoint}: does not load: {err}")
-        snapshot = snapshot_path(run_dir)
-        if snapshot.exists():
-            try:
-                ReplayCore(cfg.replay_schedule()).restore(snapshot)
-            except Exception as err:
-                found.append(f"replay snapshot {snapshot}: does not load: {err}")
+                found.append(f"{what} {path}: does not load (nor a previous one): {err}")
         return found
     finally:
         env.close()

@@ -7,7 +7,8 @@ takes a flat replay batch and returns metrics and per-sample priorities; ``versi
 by one every ``publish_every`` updates and is what actors see; ``policy_lag`` in the metrics is
 ``version - weights_version`` of the sampled transitions. Checkpoints hold the online and target
 weights, the optimiser state, step, version and the target updater's phase (safetensors + JSON
-metadata, written atomically), so a resumed learner continues exactly and versions only grow.
+metadata, written durably with the previous one kept), so a resumed learner continues exactly
+and versions only grow.
 
 No sockets, no threads; the Zenoh learner service wraps it.
 """
@@ -15,7 +16,6 @@ No sockets, no threads; the Zenoh learner service wraps it.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torchrl.objectives import HardUpdate
 
+from adfq.atomic import write_durably
 from adfq.config import RunConfig, derive_seed
 from adfq.losses import build_loss, compute_loss, make_target_updater, transition_tensordict
 from adfq.nets import build_network
@@ -106,7 +107,8 @@ class LearnerCore:
         return {k: v.detach().cpu().contiguous() for k, v in flat.items()}
 
     def checkpoint(self, path: str | Path) -> Path:
-        """Write weights, target, optimiser, step and version atomically to ``path``."""
+        """Write weights, target, optimiser, step and version to ``path`` (``write_durably``:
+        fsynced temp file renamed into place, the previous checkpoint kept beside it)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tensors: dict[str, torch.Tensor] = {
@@ -125,9 +127,8 @@ class LearnerCore:
             "param_groups": optim["param_groups"],
             "target_counter": getattr(self.target_updater, "counter", 0),
         }
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        save_file(tensors, str(tmp), metadata={"meta": json.dumps(meta)})
-        os.replace(tmp, path)
+        metadata = {"meta": json.dumps(meta)}
+        write_durably(path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
         return path
 
     def restore(self, path: str | Path) -> None:

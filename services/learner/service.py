@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from adfq import wire
+from adfq.atomic import load_latest, previous_path
 from adfq.transport import CONTROL, WEIGHTS, QueryError, declare_publisher, get_one, serve
 from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
@@ -145,9 +146,11 @@ class LearnerService:
         obs_space, num_actions = env_spaces(cfg)
         self.core = LearnerCore(cfg, obs_space, num_actions)
         self.checkpoint_file = checkpoint_path(shell.run_dir)
-        if self.checkpoint_file.exists():
-            self.core.restore(self.checkpoint_file)
-            shell.log.info("resumed at step %d, version %d", self.core.step, self.core.version)
+        if self.checkpoint_file.exists() or previous_path(self.checkpoint_file).exists():
+            _, used = load_latest(self.checkpoint_file, self.core.restore, shell.log)
+            shell.log.info(
+                "resumed at step %d, version %d from %s", self.core.step, self.core.version, used
+            )
         self.high_water_file = self.checkpoint_file.with_name(HIGH_WATER_NAME)
         published = reserved_versions(self.high_water_file)
         if published > self.core.version:

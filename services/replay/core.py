@@ -30,7 +30,6 @@ accepted batch fixes the keys, per-item shapes and dtypes every later batch must
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from safetensors.torch import load_file, save_file
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, ReplayBuffer
 
+from adfq.atomic import write_durably
 from adfq.config import ReplayConfig
 
 __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
@@ -322,7 +322,8 @@ class ReplayCore:
 
     @staticmethod
     def write_snapshot(snap: ReplaySnapshot, path: str | Path) -> Path:
-        """Write a snapshot atomically (temp file in the same folder, then rename).
+        """Write a snapshot durably (fsynced temp file renamed into place; the previous
+        snapshot is kept beside it, ``adfq.atomic``).
 
         Returns:
             The final path.
@@ -332,9 +333,8 @@ class ReplayCore:
         tensors = {f"data.{k}": v.contiguous() for k, v in snap.data.items()}
         if snap.priorities is not None:
             tensors["priorities"] = snap.priorities.contiguous()
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        save_file(tensors, str(tmp), metadata={"meta": json.dumps(snap.meta)})
-        os.replace(tmp, path)
+        metadata = {"meta": json.dumps(snap.meta)}
+        write_durably(path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
         return path
 
     def snapshot(self, path: str | Path) -> Path:

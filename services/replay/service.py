@@ -28,6 +28,7 @@ from pathlib import Path
 import zenoh
 
 from adfq import wire
+from adfq.atomic import load_latest, previous_path
 from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
 from services.runtime import Endpoints, ServiceShell, run_service
@@ -52,9 +53,9 @@ class ReplayService:
         cfg = shell.cfg
         self.core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
         self.snapshot_file = snapshot_path(shell.run_dir)
-        if self.snapshot_file.exists():
-            self.core.restore(self.snapshot_file)
-            shell.log.info("restored %d transitions from %s", len(self.core), self.snapshot_file)
+        if self.snapshot_file.exists() or previous_path(self.snapshot_file).exists():
+            _, used = load_latest(self.snapshot_file, self.core.restore, shell.log)
+            shell.log.info("restored %d transitions from %s", len(self.core), used)
         keys = shell.keys
         self.transitions = shell.own(subscribe(shell.session, keys.transitions_all, capacity=256))
         self.priorities = shell.own(subscribe(shell.session, keys.replay_priorities, capacity=256))
