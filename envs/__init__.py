@@ -27,6 +27,8 @@ _REGISTRY: dict[str, dict] = {
     "adfq/TargetTracking-v0": {"entry_point": "envs.tracking.envs:TargetTrackingV0Env"},
     "adfq/TargetTracking-v1": {"entry_point": "envs.tracking.envs:TargetTrackingV1Env"},
     "adfq/ATTN-v0": {"entry_point": "envs.tracking.envs:ATTNEnv"},
+    "adfq/StandupPose-v0": {"entry_point": "envs.standup.env:StandupPoseEnv"},
+    "adfq/Standup-v0": {"entry_point": "envs.standup.env:StandupEnv"},
 }
 
 

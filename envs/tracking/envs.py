@@ -28,8 +28,15 @@ Observation layout (float32, Box):
 Constructor options (all envs): ``num_targets``, ``map_name`` (``"empty"``, ``"train"``,
 ``"unseen"``), ``map_size`` (metres, empty maps), ``q`` (true target noise), ``q_b`` (belief
 noise), ``v_max``, ``a2b``/``b2t`` (initial distance ranges), ``blocked`` (None, True, False),
-``freeze_until_seen`` (evaluation), ``episode_len``, ``render_mode``. ``reset(options=...)``
-accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
+``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``render_mode``.
+``reset(options=...)`` accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
+
+Occlusion of the initial pose: ``blocked=True``/``False`` requires the agent->belief and
+agent->target lines of sight to be blocked/clear. With ``blocked=None`` on a map with obstacles,
+each reset draws ``blocked = True`` with probability ``p_blocked`` (else False); the default 0.5
+is what the published environment's ``get_init_pose_random`` does, so half the training
+episodes start occluded (navigation practice). ``p_blocked=None`` leaves the placement
+unconstrained, which puts only ~8 % of chapter-7 training starts behind an obstacle.
 """
 
 from __future__ import annotations
@@ -85,7 +92,8 @@ class TrackingEnv(gym.Env):
     ``use_maps`` (ATTN patches), plus the per-variant defaults in :meth:`_defaults`.
 
     Raises (constructor):
-        ValueError: for an unknown map name, N < 1, a bad range, non-positive q/v_max.
+        ValueError: for an unknown map name, N < 1, a bad range, non-positive q/v_max, or a
+            p_blocked outside [0, 1].
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -104,6 +112,7 @@ class TrackingEnv(gym.Env):
         a2b: tuple[float, float] | None = None,
         b2t: tuple[float, float] | None = None,
         blocked: bool | None = None,
+        p_blocked: float | None = 0.5,
         freeze_until_seen: bool = False,
         episode_len: int = 100,
         repulsion_squared: bool = False,
@@ -126,6 +135,9 @@ class TrackingEnv(gym.Env):
         self.a2b = _range("a2b", d["a2b"] if a2b is None else a2b)
         self.b2t = _range("b2t", d["b2t"] if b2t is None else b2t)
         self.blocked = blocked
+        self.p_blocked = p_blocked
+        if self.p_blocked is not None and not 0.0 <= self.p_blocked <= 1.0:
+            raise ValueError(f"p_blocked: must be None or in [0, 1] (got {self.p_blocked})")
         self.freeze_until_seen = bool(freeze_until_seen)
         if int(episode_len) < 1:
             raise ValueError(f"episode_len: must be >= 1 (got {episode_len})")
@@ -180,6 +192,8 @@ class TrackingEnv(gym.Env):
             self.map_layout: list[tuple[str, float]] = []
         else:
             self.map, self.map_layout = random_obstacle_map(rng, self.map_name)
+            if blocked is None and self.p_blocked is not None:
+                blocked = bool(rng.random() < self.p_blocked)
         self.target_model = TargetModel(
             self.map,
             self.q,

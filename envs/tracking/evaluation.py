@@ -132,6 +132,7 @@ def protocol_sets(
                 None,
                 a2b=(3.0, 10.0),
                 b2t=(15.0, 20.0),
+                p_blocked=None,  # no occlusion condition (section 7.4.3, Fig 7.4 C)
                 v_max=3.0,
                 q=0.2,
                 map_name=maps,

@@ -15,10 +15,12 @@ hyperparameters (3 x 128, lr 1e-3, batch 64, replay 1000, target every 50 update
 curve is the cumulative -log det per evaluation trajectory, measured here for each final model
 and the planner (the inline evaluator records returns while learning, plotted alongside).
 
-Chapter-7 hyperparameters the thesis does not state are ours: lr 5e-4, batch 64, replay
-30 000 (the whole run), learning starts at 1000 steps, hard target copy every 500 updates,
-one update per env step, sigma0 = 30 (appendix E). The evaluation policy is greedy on the
-Q-belief means.
+Chapter-7 hyperparameters the thesis does not state come from the ``attn`` preset
+(``adfq.config``; the author's tracking-script defaults). The evaluation policy is epsilon-greedy on
+the Q-belief means with epsilon = 0.05, the author's ``test_eps`` (``deep_adfq/run_tracking.py``):
+a purely greedy policy repeats the same action from the same observation, and a collision
+leaves the observation almost unchanged (position kept, no visit-map decay while the belief
+speed is 0), so one bad greedy choice against a wall repeats for the rest of the episode.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ from typing import Annotated, Any
 import typer
 
 __all__ = ["NetworkPolicy", "chapter6_config", "chapter7_config", "command", "run"]
+
+EVAL_EPS = 0.05
+"""Epsilon of the evaluation policy (the author's ``test_eps``), chapters 6 and 7."""
 
 THESIS_CH7 = {
     "navigation/train": "ATTN 93 % discovery, 0.4 collision attempts; ARVI 40 %",
@@ -47,40 +52,31 @@ def chapter7_config(
     quick: bool = False,
     train_freq: int = 1,
 ) -> Any:
-    """The RunConfig of one chapter-7 ATTN training run.
+    """The RunConfig of one chapter-7 ATTN training run: the ``attn`` preset plus the run's
+    name, seed, env and length.
 
     Args:
         seed: run seed.
         total_steps: env steps (30 000 = 300 episodes in the thesis).
         num_targets: 1 (training defaults of section 7.4.2) or 2.
-        quick: small buffer/warm-up for smoke runs.
+        quick: small warm-up for smoke runs.
         train_freq: env steps per learner update (1; 4 makes a CPU-only run ~4x cheaper).
 
     Returns:
         ``adfq.config.RunConfig``.
     """
-    from adfq.config import RunConfig
+    from adfq.config import RunConfig, preset
 
-    starts = 200 if quick else 1000
-    return RunConfig.model_validate(
-        {
-            "name": f"tracking-ch7-n{num_targets}-s{seed}",
-            "seed": seed,
-            "env": {"id": "adfq/ATTN-v0", "kwargs": {"num_targets": num_targets}},
-            "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson", "sigma0": 30.0},
-            "net": {"body": "attn", "hidden": [512, 512, 512]},
-            "replay": {"capacity": max(total_steps, 1000), "min_size": starts},
-            "learner": {
-                "lr": 5e-4,
-                "batch_size": 64,
-                "train_freq": train_freq,
-                "learning_starts": starts,
-                "target_update_every": 500,
-                "total_steps": total_steps,
-            },
-            "evaluator": {"every_steps": max(total_steps // 6, 100), "episodes": 2, "eps": 0.0},
-        }
-    )
+    data = preset("attn").model_dump(mode="json")
+    data["name"] = f"tracking-ch7-n{num_targets}-s{seed}"
+    data["seed"] = seed
+    data["env"]["kwargs"] = {**data["env"]["kwargs"], "num_targets": num_targets}
+    data["learner"].update(total_steps=total_steps, train_freq=train_freq)
+    if quick:
+        data["learner"]["learning_starts"] = 200
+        data["replay"]["min_size"] = 200
+    data["evaluator"].update(every_steps=max(total_steps // 6, 100), episodes=2)
+    return RunConfig.model_validate(data)
 
 
 CH6_ALGOS = {
@@ -187,6 +183,39 @@ def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[st
     return weights, record
 
 
+def _train_saved(cfg_toml: str, out: str) -> tuple[str, dict[str, Any]]:
+    """`_train` in a worker process: takes and returns only text (the weights go to disk)."""
+    import tomllib
+
+    from adfq.config import RunConfig
+
+    cfg = RunConfig.model_validate(tomllib.loads(cfg_toml))
+    _, record = _train(cfg, Path(out), progress=False)
+    return str(Path(out) / cfg.name / "weights.safetensors"), record
+
+
+def _train_all(
+    configs: list[Any], out: Path, progress: bool, workers: int
+) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """(weights, record) per config, trained here or in `workers` spawned processes."""
+    if workers == 1 or len(configs) == 1:
+        return [_train(cfg, out, progress) for cfg in configs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from safetensors.torch import load_file
+
+    from adfq.config import dump_toml
+
+    with ProcessPoolExecutor(
+        min(workers, len(configs)), mp_context=mp.get_context("spawn")
+    ) as pool:
+        done = list(
+            pool.map(_train_saved, [dump_toml(c) for c in configs], [str(out)] * len(configs))
+        )
+    return [(load_file(path), record) for path, record in done]
+
+
 def _obs_space(env_id: str, **kwargs: Any) -> Any:
     import gymnasium as gym
 
@@ -210,6 +239,7 @@ def run(
     train_freq: int = 1,
     run_dir: Path | str | None = None,
     show_progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Train, evaluate and write the tracking tables and plots.
 
@@ -220,8 +250,10 @@ def run(
         episodes: episodes per evaluation set (10 in the thesis).
         quick: tiny sizes for a smoke run (500 steps, 2 episodes, one set per protocol).
         two_target: chapter 7: also train N = 2 models for the two-target sets.
-        planner_budget: planner time budget per plan in seconds (T_ARVI).
+        planner_budget: planner time budget per plan in seconds (T_ARVI); 0 leaves the
+            planner out.
         train_freq: chapter 7: env steps per learner update.
+        workers: chapter 7: models trained in parallel processes (each single-threaded).
         run_dir: output folder (default runs/tracking-ch<chapter>-<timestamp>/).
         show_progress: rich progress bars.
 
@@ -237,6 +269,8 @@ def run(
         raise ValueError(f"seeds: must be >= 1 (got {seeds})")
     if train_freq < 1:
         raise ValueError(f"train_freq: must be >= 1 (got {train_freq})")
+    if workers < 1 or planner_budget < 0:
+        raise ValueError(f"workers >= 1 and planner_budget >= 0 (got {workers}, {planner_budget})")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(run_dir) if run_dir is not None else Path("runs") / f"tracking-ch{chapter}-{stamp}"
     out.mkdir(parents=True, exist_ok=True)
@@ -254,6 +288,7 @@ def run(
             planner_budget,
             train_freq,
             show_progress,
+            workers,
         )
     else:
         _run_ch6(out, seeds, total_steps or 10_000, episodes, quick, planner_budget, show_progress)
@@ -281,6 +316,7 @@ def _run_ch7(
     budget: float,
     train_freq: int,
     progress: bool,
+    workers: int = 1,
 ) -> None:
     from envs.tracking.evaluation import (
         evaluate,
@@ -301,16 +337,17 @@ def _run_ch7(
         if not group:
             continue
         space = _obs_space("adfq/ATTN-v0", num_targets=n)
-        for seed in range(seeds):
-            cfg = chapter7_config(seed, steps, n, quick, train_freq)
-            weights, rec = _train(cfg, out / "models", progress)
+        configs = [chapter7_config(seed, steps, n, quick, train_freq) for seed in range(seeds)]
+        trained = _train_all(configs, out / "models", progress, workers)
+        for seed, (cfg, (weights, rec)) in enumerate(zip(configs, trained, strict=True)):
             records.append(rec)
-            policy = NetworkPolicy(cfg, weights, space)
+            policy = NetworkPolicy(cfg, weights, space, eps=EVAL_EPS, seed=seed)
             for r in evaluate({"ATTN (ADFQ-TS)": policy}, group, "adfq/ATTN-v0", progress=progress):
                 rows.append({**r, "model_seed": seed})
-    rows += evaluate(
-        {"planner": SearchPlanner(time_budget=budget)}, sets, "adfq/ATTN-v0", progress=progress
-    )
+    if budget > 0:
+        rows += evaluate(
+            {"planner": SearchPlanner(time_budget=budget)}, sets, "adfq/ATTN-v0", progress=progress
+        )
     paths = write_results(rows, out)
     (out / "training.json").write_text(json.dumps(records, indent=1))
     summary = summarize(rows)
@@ -359,7 +396,7 @@ def _run_ch6(
                 curves.setdefault((domain, algo), []).append(
                     [(e["step"], e["return_mean"]) for e in rec["evals"]]
                 )
-                pol = NetworkPolicy(cfg, weights, space, eps=0.05, seed=seed)
+                pol = NetworkPolicy(cfg, weights, space, eps=EVAL_EPS, seed=seed)
                 rows += [
                     {**r, "model_seed": seed}
                     for r in evaluate({algo: pol}, [es], "adfq/TargetTracking-v0", progress=False)
@@ -431,6 +468,13 @@ def command(
     run_dir: Annotated[
         Path | None, typer.Option("--run-dir", help="Output folder (default runs/tracking-...).")
     ] = None,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, help="Chapter 7: models trained in parallel.")
+    ] = 1,
+    planner_budget: Annotated[
+        float,
+        typer.Option("--planner-budget", min=0.0, help="Planner seconds per plan; 0: no planner."),
+    ] = 0.5,
 ) -> None:
     """Reproduce the target tracking results (Fig 7.5, 7.8, 7.10 or Fig 6.2)."""
     out = run(
@@ -442,5 +486,7 @@ def command(
         two_target=two_target,
         train_freq=train_freq,
         run_dir=run_dir,
+        workers=workers,
+        planner_budget=planner_budget,
     )
     typer.echo(f"results: {out / 'results.md'}")

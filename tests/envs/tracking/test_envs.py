@@ -151,3 +151,30 @@ def test_bad_arguments():
         env.step(12)
     with pytest.raises(ValueError, match="options"):
         env.reset(options={"nope": 1})
+
+
+def _start_is_blocked(env):
+    x, b, t = env.agent[:2], env.belief.mean[0, :2], env.targets[0, :2]
+    clear = env.map.line_of_sight(x, np.stack([b, t]))
+    return "blocked" if not clear.any() else "clear" if clear.all() else "mixed"
+
+
+@pytest.mark.parametrize("cls", [TargetTrackingV1Env, ATTNEnv])
+def test_training_starts_are_half_occluded(cls):
+    # The published get_init_pose_random draws blocked = True / False with probability 1/2
+    # on obstacle maps; unconstrained placement occludes only ~8 % of chapter-7 starts.
+    env = cls()
+    kinds = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        kinds.append(_start_is_blocked(env))
+    assert "mixed" not in kinds
+    assert 10 <= kinds.count("blocked") <= 30
+    free = cls(p_blocked=None)
+    kinds = []
+    for seed in range(40):
+        free.reset(seed=seed)
+        kinds.append(_start_is_blocked(free))
+    assert kinds.count("blocked") < 10
+    with pytest.raises(ValueError, match="p_blocked"):
+        cls(p_blocked=1.5)

@@ -61,6 +61,9 @@ def test_protocol_sets_match_the_spec():
     assert all(s.env_kwargs["freeze_until_seen"] for s in sets)
     nav = next(s for s in sets if s.label == "navigation/unseen").env_kwargs
     assert nav["a2b"] == (15.0, 20.0) and nav["blocked"] is True and nav["map_name"] == "unseen"
+    disc = next(s for s in sets if s.label == "discovery/train").env_kwargs
+    # Discovery keeps unconstrained placement (no draw of the training-time occlusion flag).
+    assert disc["b2t"] == (15.0, 20.0) and disc["p_blocked"] is None and "blocked" not in disc
     two = [s for s in sets if s.protocol == "two-target"]
     assert [s.value for s in two] == [0.002, 0.02, 0.2]
     assert all(s.env_kwargs["num_targets"] == 2 and s.env_kwargs["v_max"] == 1.0 for s in two)
