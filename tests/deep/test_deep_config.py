@@ -82,6 +82,7 @@ def test_attn_preset_is_the_authors_tracking_setup():
     assert (cfg.learner.learning_starts, cfg.learner.target_update_every) == (500, 500)
     assert (cfg.learner.batch_size, cfg.learner.lr) == (32, 1e-3)
     assert (cfg.algo.mu0, cfg.algo.sigma0, cfg.algo.noise_var) == (1.0, 10.0, 1.0)
+    assert cfg.algo.var_floor == 0.1  # measured: the author's 1e-10 lets sigma collapse
 
 
 def test_replay_schedule_follows_the_learner():
