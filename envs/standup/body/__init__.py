@@ -1,0 +1,1 @@
+"""The stand-up robot: ``spec`` (every physical number), ``urdf`` (generated), ``robot``."""
