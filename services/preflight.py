@@ -54,6 +54,11 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
             return [
                 f"net.body: {cfg.net.body!r} does not fit {cfg.env.id} observations {shape}: {err}"
             ]
+        device = cfg.learner.device
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            return [f"learner.device: {device!r} is not available on this machine"]
+        if device == "mps" and not torch.backends.mps.is_available():
+            return [f"learner.device: {device!r} is not available on this machine"]
         from services.learner.core import LearnerCore
 
         learner = LearnerCore(cfg, env.observation_space, int(space.n))

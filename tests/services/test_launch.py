@@ -11,6 +11,7 @@ import pytest
 
 from adfq import wire
 from adfq.recording import read_messages, recording_files
+from services.learner.service import VERSION_BLOCK
 from services.status import collect_status
 
 from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for
@@ -222,21 +223,36 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
 
 
 def test_a_service_that_never_starts_stops_the_launch(tmp_path):
-    """The learner cannot start (no CUDA here): after max_start_failures, exit 1 with its error."""
+    """The learner dies before it is ready, twice: the launch stops with exit 1 and says so."""
     run_dir = tmp_path / "run"
-    done = _launch(
+    run_dir.parent.mkdir(exist_ok=True)
+    proc = start_launch(
         run_dir,
+        "--actors",
+        "1",
+        "--preset",
         "cartpole",
-        "adfq/StochasticCartPole-v0",
-        100_000,
-        "--set",
-        "learner.device=cuda",
+        "--minutes",
+        "4",
+        *FAST,
         "--set",
         "launch.max_start_failures=2",
     )
-    assert done.returncode == 1, done.stderr[-3000:]
-    assert "learner/0 failed 2 times before it was ready; last error:" in done.stderr
-    assert "(log: " in done.stderr
+    killed: set[int] = set()
+
+    def kill_the_learner_before_it_is_ready() -> bool:
+        state = launch_state(run_dir)
+        pid = state and state["services"]["learner/0"]["pid"]
+        if pid and pid not in killed:
+            killed.add(pid)
+            os.kill(pid, signal.SIGKILL)
+        return proc.poll() is not None
+
+    wait_for(kill_the_learner_before_it_is_ready, 120, "the launch to give up", interval=0.05)
+    assert proc.returncode == 1
+    log = (run_dir.parent / f"{run_dir.name}-launch.log").read_text()
+    assert "learner/0 failed 2 times before it was ready; last error:" in log
+    assert "(log: " in log and len(killed) == 2
 
 
 def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
@@ -266,13 +282,16 @@ def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
             "the actor to adopt some versions",
         )["version"]
         state = _kill_and_await_restart(run_dir, state, "learner/0", signal.SIGKILL, 40)
+        log_path = run_dir / "logs" / "learner-0.log"
+        wait_for(lambda: "versions continue above" in log_path.read_text(), 90, "the new learner")
+        assert "resumed at step" in log_path.read_text()
+        # Its versions start above the reservation, so the actor adopts them (>> seen).
         wait_for(
-            lambda: (_stats(state, "actor/0") or {}).get("version", 0) > seen + 100,
+            lambda: (_stats(state, "actor/0") or {}).get("version", 0) >= VERSION_BLOCK,
             90,
             "the actor to adopt the restarted learner's weights",
         )
-        log = (run_dir / "logs" / "learner-0.log").read_text()
-        assert "resumed at step" in log and "versions continue above" in log
+        assert seen < VERSION_BLOCK
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 0

@@ -162,6 +162,11 @@ def test_bad_config_exits_2_naming_the_field(tmp_path, override, message):
     "args, message",
     [
         (["--env", "nosuch/Env-v0"], "env.id: 'nosuch/Env-v0' does not build"),
+        pytest.param(
+            ["--set", "learner.device=cuda"],
+            "learner.device: 'cuda' is not available",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is here"),
+        ),
         (
             ["--env", "adfq/StochasticCartPole-v0"],  # the default preset's ATTN network
             "net.body: 'attn' does not fit adfq/StochasticCartPole-v0 observations (4,)",
