@@ -41,35 +41,43 @@ def _score(cfg: RunConfig, weights) -> float:
 
 
 def test_inline_and_distributed_make_the_same_updates_and_learn_alike(tmp_path):
+    run_dir = tmp_path / "run"
     inline_updates, inline_scores = [], []
-    for seed in INLINE_SEEDS:
-        cfg = _config(seed, actors=1)
-        history = train(cfg, progress=False)
-        inline_updates.append(history.updates)
-        inline_scores.append(_score(cfg, history.final_weights))
+    with open(tmp_path / "launch.log", "w+") as launch_log:
+        # The distributed run goes on beside the inline ones (flow control keeps its schedule
+        # whatever its CPU share), which shortens the test's wall time on two cores.
+        launched = subprocess.Popen(
+            cli(
+                "launch",
+                "--actors",
+                "2",
+                "--preset",
+                "cartpole-det",
+                "--steps",
+                str(STEPS),
+                "--run-dir",
+                str(run_dir),
+                "--set",
+                "seed=0",
+            ),
+            stdout=launch_log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            for seed in INLINE_SEEDS:
+                cfg = _config(seed, actors=1)
+                history = train(cfg, progress=False)
+                inline_updates.append(history.updates)
+                inline_scores.append(_score(cfg, history.final_weights))
+            code = launched.wait(timeout=900)
+        finally:
+            if launched.poll() is None:
+                launched.kill()
+        launch_log.seek(0)
+        assert code == 0, launch_log.read()[-3000:]
     expected = STEPS - _config(0, 1).learner.learning_starts
     assert all(abs(u - expected) <= 1 for u in inline_updates), inline_updates
 
-    run_dir = tmp_path / "run"
-    done = subprocess.run(
-        cli(
-            "launch",
-            "--actors",
-            "2",
-            "--preset",
-            "cartpole-det",
-            "--steps",
-            str(STEPS),
-            "--run-dir",
-            str(run_dir),
-            "--set",
-            "seed=0",
-        ),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
     learner = stats_records(run_dir, "learner")[-1]
     replay = stats_records(run_dir, "replay")[-1]
     assert STEPS <= replay["inserted"] < STEPS + 50
