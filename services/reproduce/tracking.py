@@ -364,6 +364,8 @@ def _run_ch7(
         "",
     ]
     lines += [f"- {k}: {v}" for k, v in THESIS_CH7.items()]
+    if budget <= 0:
+        lines += ["", "The search planner was not run (`--planner-budget 0`)."]
     lines += ["", "Figures: " + ", ".join(p.name for k, p in paths.items() if k.startswith("fig"))]
     (out / "results.md").write_text("\n".join(lines) + "\n")
 
