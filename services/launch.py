@@ -4,11 +4,13 @@ The launcher writes the resolved config into the run folder, opens an embedded Z
 router on a loopback port (explicit endpoint, multicast scouting off) that every service
 joins as a peer (peers then link to each other directly, the router is only the meeting
 point that outlives any service), and starts replay, learner, evaluator and N actors as
-subprocesses of `adfq-train <role>`. It restarts any crashed service with exponential
-backoff (replay restores its snapshot, the learner its checkpoint), shows a live status
-table from the services' stats, ends the run when the `--steps` / `--minutes` budget is
-spent, and on SIGINT/SIGTERM stops the services in order (actors and evaluator, then the
-learner, which checkpoints, then replay, which snapshots) and exits 0.
+subprocesses of `adfq-train <role>` (which get SIGTERM if the launcher dies). It restarts
+any crashed service with exponential backoff (replay restores its snapshot, the learner its
+checkpoint) and gives up with exit 1 on a service that keeps failing before it is ready,
+shows a live status table from the services' stats, ends the run when the `--steps` /
+`--minutes` budget is spent (after the learner made the updates the schedule owes), and on
+SIGINT/SIGTERM stops the services in order (actors and evaluator, then the learner, which
+checkpoints, then replay, which snapshots) and exits 0.
 """
 
 from __future__ import annotations
