@@ -151,6 +151,7 @@ class Launcher:
             )
             for role, sid in roles
         ]
+        self._by_name = {child.name: child for child in self.children}
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.reason = f"signal {signum}"
@@ -224,9 +225,9 @@ class Launcher:
                 continue
             name = f"{msg.role}/{msg.service_id}"
             self.stats[name] = msg.values
-            for child in self.children:
-                if child.name == name and child.alive():
-                    child.ready, child.start_failures = True, 0
+            child = self._by_name.get(name)
+            if child is not None and child.alive():
+                child.ready, child.start_failures = True, 0
         for sample in self.eval_in.drain(limit=100):
             try:
                 msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
@@ -307,7 +308,7 @@ class Launcher:
         With the rate limiter on, the learner trails the actors by up to the limiter's window;
         waiting here makes a distributed run end with the inline trainer's update count.
         """
-        learner = next(c for c in self.children if c.role == "learner")
+        learner = self._by_name["learner/0"]
         last_step, last_progress = -1, time.monotonic()
         while learner.alive():
             self._collect()

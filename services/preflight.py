@@ -61,11 +61,12 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
             return [f"learner.device: {device!r} is not available on this machine"]
         from services.learner.core import LearnerCore
 
-        learner = LearnerCore(cfg, env.observation_space, int(space.n))
-        replay = ReplayCore(cfg.replay_schedule())
+        def restore_checkpoint(path: Path) -> None:
+            LearnerCore(cfg, env.observation_space, int(space.n)).restore(path)
+
         checks = (
-            ("checkpoint", checkpoint_path(run_dir), learner.restore),
-            ("replay snapshot", snapshot_path(run_dir), replay.restore),
+            ("checkpoint", checkpoint_path(run_dir), restore_checkpoint),
+            ("replay snapshot", snapshot_path(run_dir), ReplayCore(cfg.replay_schedule()).restore),
         )
         found = []
         for what, path, load in checks:

@@ -91,13 +91,6 @@ class ReplayCore:
                 f"replay.error_window: must be >= 2*max(1, samples_per_insert) = "
                 f"{2 * max(1.0, spi)} (got {window})"
             )
-        cfg = cfg.model_copy(
-            update={
-                "samples_per_insert": spi,
-                "error_window": window,
-                "min_size": cfg.min_size or 1,
-            }
-        )
         self.cfg = cfg
         self.min_size: int = cfg.min_size or 1
         self.samples_per_insert: float = spi
