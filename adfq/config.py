@@ -187,7 +187,17 @@ class ReplayConfig(_Model):
         "every actor's in-flight messages (samples_per_insert x transitions_per_message x "
         "max_in_flight x num_actors)",
     )
-    snapshot_every_s: float = Field(default=300.0, gt=0.0, description="seconds between snapshots")
+    snapshot_every_s: float = Field(
+        default=300.0,
+        gt=0.0,
+        description="seconds between snapshots (the append log covers the time between)",
+    )
+    log_fsync_every_s: float | None = Field(
+        default=1.0,
+        gt=0.0,
+        description="fsync the append log this often (None: never; a killed replay loses "
+        "nothing either way, only a power loss may take the last seconds)",
+    )
     record_transitions_every: int = Field(
         default=100,
         ge=0,
