@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 __all__ = [
     "ActorConfig",
     "AlgoConfig",
+    "AuthConfig",
     "EnvConfig",
     "EvaluatorConfig",
     "LaunchConfig",
@@ -32,6 +33,7 @@ __all__ = [
     "PRESETS",
     "ReplayConfig",
     "RunConfig",
+    "TlsConfig",
     "TransportConfig",
     "derive_seed",
     "dump_toml",
@@ -270,6 +272,52 @@ class EvaluatorConfig(_Model):
     )
 
 
+class TlsConfig(_Model):
+    """TLS on every Zenoh link (`tls/host:port` endpoints); files made by `adfq-train certs make`.
+
+    In `cert` and `key`, `{identity}` stands for the service's identity (`learner`, `replay`,
+    `evaluator`, `actor-<id>`, `router`, `monitor`): the certificate's common name, which the
+    access-control rules match.
+    """
+
+    enabled: bool = Field(default=False, description="TLS links only (plain tcp refused)")
+    ca: str = Field(default="", description="CA certificate (PEM) that signed every certificate")
+    cert: str = Field(default="", description="this service's certificate ({identity} replaced)")
+    key: str = Field(default="", description="this service's private key ({identity} replaced)")
+    mtls: bool = Field(
+        default=True, description="mutual TLS: listeners require a certificate signed by ca"
+    )
+
+    @model_validator(mode="after")
+    def _files_given(self) -> TlsConfig:
+        if self.enabled:
+            missing = [name for name in ("ca", "cert", "key") if not getattr(self, name)]
+            if missing:
+                raise ValueError(f"tls enabled: {', '.join(missing)} must be set")
+        return self
+
+
+class AuthConfig(_Model):
+    """Zenoh user/password authentication; the user is the service's identity."""
+
+    enabled: bool = Field(default=False, description="user/password authentication on")
+    dictionary_file: str = Field(
+        default="",
+        description="'user:password' lines; listeners (the router) accept only these",
+    )
+    password_file: str = Field(
+        default="",
+        description="this service's password ({identity} replaced); empty: its line in "
+        "dictionary_file",
+    )
+
+    @model_validator(mode="after")
+    def _files_given(self) -> AuthConfig:
+        if self.enabled and not (self.dictionary_file or self.password_file):
+            raise ValueError("auth enabled: dictionary_file or password_file must be set")
+        return self
+
+
 class TransportConfig(_Model):
     """Zenoh session settings shared by every service of the run."""
 
@@ -281,6 +329,13 @@ class TransportConfig(_Model):
     )
     connect: list[str] = Field(default_factory=list, description="endpoints to connect to")
     multicast_scouting: bool = Field(default=False, description="discover peers by UDP multicast")
+    tls: TlsConfig = Field(default_factory=TlsConfig, description="TLS links")
+    auth: AuthConfig = Field(default_factory=AuthConfig, description="authentication")
+    access_control: bool = Field(
+        default=True,
+        description="with TLS or auth on: Zenoh access-control rules per identity (only the "
+        "learner publishes weights, only actors transitions, ...); see adfq.access",
+    )
 
 
 class LaunchConfig(_Model):
