@@ -44,6 +44,12 @@ def _register_reproduce() -> None:
 
 
 _register_reproduce()
+for _name, _module in (
+    ("dashboard", "services.dashboard.command"),
+    ("watch", "services.watch"),
+    ("plot", "services.plot"),
+):
+    app.command(_name)(importlib.import_module(_module).command)
 
 
 def _load(

@@ -1,0 +1,1 @@
+"""The live web dashboard of a run (`adfq-train dashboard`, `launch --dashboard`)."""
