@@ -167,12 +167,61 @@ METRICS = QoS(zenoh.CongestionControl.BLOCK, zenoh.Priority.BACKGROUND)
 # --- configuration and session ----------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class Security:
+    """TLS, user/password and access-control settings of one session (all optional).
+
+    With `ca` set the session speaks TLS only (`tls/host:port` endpoints; plain tcp is
+    refused) and verifies the other side's certificate against `ca`; `cert`/`key` are this
+    session's own (presented when listening and, with `mtls`, when connecting); `mtls` makes
+    a listener require a client certificate. `user`/`password` authenticate this session;
+    `dictionary_file` (`user:password` lines) is what a listener accepts. `acl` is a Zenoh
+    `access_control` object (see `adfq.access`).
+    """
+
+    ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+    mtls: bool = True
+    user: str | None = None
+    password: str | None = None
+    dictionary_file: str | None = None
+    acl: Mapping[str, Any] | None = None
+
+    @property
+    def tls(self) -> bool:
+        return self.ca is not None
+
+    def entries(self) -> dict[str, Any]:
+        """The Zenoh config entries, path -> JSON value."""
+        out: dict[str, Any] = {}
+        if self.ca is not None:
+            tls = "transport/link/tls"
+            out["transport/link/protocols"] = ["tls"]
+            out[f"{tls}/root_ca_certificate"] = self.ca
+            out[f"{tls}/enable_mtls"] = self.mtls
+            if self.cert is not None and self.key is not None:
+                out[f"{tls}/listen_certificate"] = self.cert
+                out[f"{tls}/listen_private_key"] = self.key
+                out[f"{tls}/connect_certificate"] = self.cert
+                out[f"{tls}/connect_private_key"] = self.key
+        if self.user is not None:
+            out["transport/auth/usrpwd/user"] = self.user
+            out["transport/auth/usrpwd/password"] = self.password or ""
+        if self.dictionary_file is not None:
+            out["transport/auth/usrpwd/dictionary_file"] = self.dictionary_file
+        if self.acl is not None:
+            out["access_control"] = dict(self.acl)
+        return out
+
+
 def zenoh_config(
     mode: str = "peer",
     listen: Sequence[str] | None = None,
     connect: Sequence[str] = (),
     multicast_scouting: bool = False,
     extra: Mapping[str, Any] | None = None,
+    security: Security | None = None,
 ) -> zenoh.Config:
     """Build a Zenoh config with explicit endpoints.
 
@@ -183,14 +232,15 @@ def zenoh_config(
         connect: endpoints to connect to; a peer keeps retrying one that is not up yet.
         multicast_scouting: find other sessions by UDP multicast (off: only explicit links).
         extra: more config entries, path -> JSON value, e.g.
-            `{"transport/link/tls/root_ca_certificate": "ca.pem"}`.
+            `{"transport/link/tx/lease": 3000}`.
+        security: TLS, authentication and access control (endpoints must then be `tls/`).
 
     Returns:
         The `zenoh.Config`.
 
     Raises:
-        ValueError: unknown mode, an endpoint without a protocol, a client with nothing to
-            connect to, or an entry Zenoh rejects.
+        ValueError: unknown mode, an endpoint without a protocol, a plain endpoint with TLS
+            on, a client with nothing to connect to, or an entry Zenoh rejects.
     """
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)} (got {mode!r})")
@@ -201,6 +251,11 @@ def zenoh_config(
                 raise ValueError(
                     f"{field}: endpoint {endpoint!r} must look like 'tcp/127.0.0.1:7447'"
                 )
+            if security is not None and security.tls and not endpoint.startswith("tls/"):
+                raise ValueError(
+                    f"{field}: endpoint {endpoint!r} is not TLS while transport.tls is on "
+                    "(use tls/host:port)"
+                )
     if mode == "client" and not connect:
         raise ValueError("connect: a client needs at least one router endpoint")
     entries: dict[str, Any] = {
@@ -210,6 +265,7 @@ def zenoh_config(
     }
     if listen is not None:
         entries["listen/endpoints"] = endpoints["listen"]
+    entries.update(security.entries() if security is not None else {})
     entries.update(extra or {})
     config = zenoh.Config()
     for path, value in entries.items():
@@ -227,6 +283,7 @@ def open_session(
     multicast_scouting: bool = False,
     extra: Mapping[str, Any] | None = None,
     *,
+    security: Security | None = None,
     config: zenoh.Config | None = None,
     retry_for: float = 0.0,
 ) -> zenoh.Session:
@@ -239,7 +296,11 @@ def open_session(
     The session is a context manager; close it on exit (after undeclaring what was declared
     on it), as services do on SIGTERM.
 
+    With `security` (TLS, mTLS, user/password), a session whose credentials the other side
+    refuses fails to open like one with nobody to connect to.
+
     Args:
+        security: see `Security`.
         retry_for: keep retrying a failed open for this many seconds.
 
     Raises:
@@ -248,7 +309,7 @@ def open_session(
             port taken), after `retry_for` seconds.
     """
     if config is None:
-        config = zenoh_config(mode, listen, connect, multicast_scouting, extra)
+        config = zenoh_config(mode, listen, connect, multicast_scouting, extra, security)
     deadline = time.monotonic() + retry_for
     while True:
         try:
@@ -277,9 +338,9 @@ def endpoint(port: int, host: str = "127.0.0.1", protocol: str = "tcp") -> str:
     return f"{protocol}/{host}:{port}"
 
 
-def local_endpoint() -> str:
-    """A fresh loopback TCP endpoint, `tcp/127.0.0.1:<free port>`."""
-    return endpoint(free_port())
+def local_endpoint(protocol: str = "tcp") -> str:
+    """A fresh loopback endpoint, `<protocol>/127.0.0.1:<free port>` (tcp or tls)."""
+    return endpoint(free_port(), protocol=protocol)
 
 
 # --- publishing ---------------------------------------------------------------------------------

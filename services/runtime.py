@@ -23,6 +23,8 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 
 from adfq import wire
+from adfq.access import session_security
+from adfq.certs import identity
 from adfq.config import RunConfig, dump_toml, load_config
 from adfq.recording import Recorder
 from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
@@ -103,6 +105,9 @@ class ServiceShell:
             endpoints.listen or None,
             endpoints.connect,
             cfg.transport.multicast_scouting,
+            security=session_security(
+                cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id)
+            ),
         )
         self._token = declare_alive(self.session, self.keys.alive(role, service_id))
         self._stats_pub = declare_publisher(self.session, self.keys.stats(role, service_id), STATS)
