@@ -13,6 +13,8 @@ from typing import Annotated
 
 import typer
 
+from services.access_cli import SecretsOpt, certs_app, secrets_overrides
+
 app = typer.Typer(
     name="adfq-train",
     help="Distributed actor-learner training for Deep ADFQ, and the thesis experiments.",
@@ -25,6 +27,7 @@ config_app = typer.Typer(help="Show and check run configurations.")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(record_app, name="record")
 app.add_typer(config_app, name="config")
+app.add_typer(certs_app, name="certs")
 
 _REPRODUCE_COMMANDS: dict[str, str] = {
     "tabular": "services.reproduce.tabular",
@@ -100,6 +103,7 @@ def _run_service(
     overrides: list[str] | None,
     endpoints: tuple[list[str] | None, list[str] | None, str],
     actor_id: int = 0,
+    secrets: Path | None = None,
 ) -> None:
     """Validate (and on first use save) the run config, then run one service until SIGTERM."""
     import importlib
@@ -107,7 +111,7 @@ def _run_service(
     from adfq.config import dump_toml
     from services.runtime import CONFIG_FILE, Endpoints
 
-    cfg = _load(config, overrides, run_dir)
+    cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)], run_dir)
     if not (run_dir / CONFIG_FILE).exists():
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
@@ -198,9 +202,10 @@ def actor(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     mode: ModeOpt = "peer",
+    secrets: SecretsOpt = None,
 ) -> None:
     """Run one actor: step envs, stream transitions, follow the weights."""
-    _run_service("actor", run_dir, config, overrides, (connect, listen, mode), actor_id)
+    _run_service("actor", run_dir, config, overrides, (connect, listen, mode), actor_id, secrets)
 
 
 def _add_service_command(role: str, summary: str) -> None:
@@ -213,8 +218,9 @@ def _add_service_command(role: str, summary: str) -> None:
         connect: ConnectOpt = None,
         listen: ListenOpt = None,
         mode: ModeOpt = "peer",
+        secrets: SecretsOpt = None,
     ) -> None:
-        _run_service(role, run_dir, config, overrides, (connect, listen, mode))
+        _run_service(role, run_dir, config, overrides, (connect, listen, mode), 0, secrets)
 
     command.__doc__ = summary
     app.command(role)(command)
@@ -225,6 +231,7 @@ _add_service_command(
 )
 _add_service_command("learner", "Run the learner: sample, update, publish weights, checkpoint.")
 _add_service_command("evaluator", "Run the evaluator: evaluation episodes on the latest weights.")
+app.command("evaluate")(importlib.import_module("services.evaluate").command)
 
 
 @app.command()
@@ -233,31 +240,36 @@ def router(
         list[str] | None,
         typer.Option(
             "--listen",
-            help="endpoint (default tcp/127.0.0.1:7447, loopback; tcp/0.0.0.0:7447 for all hosts)",
+            help="endpoint (default tcp/127.0.0.1:7447 or, with TLS, tls/127.0.0.1:7447: "
+            "loopback; tls/0.0.0.0:7447 for all hosts)",
         ),
     ] = None,
     connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+    overrides: SetOpt = None,
+    secrets: SecretsOpt = None,
 ) -> None:
-    """Run a Zenoh router in Python (no zenohd needed) until SIGTERM."""
+    """Run a Zenoh router in Python (no zenohd needed) until SIGTERM.
+
+    With TLS or auth on (`--secrets`, or the config), it enforces the run's access-control
+    rules (run name and actor count from the config) and counts what they refuse.
+    """
     import signal
     import threading
 
-    from adfq.transport import open_session
+    from services.access_cli import serve_router
 
+    cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    endpoints = list(listen or ["tcp/127.0.0.1:7447"])
+    tls = cfg.transport.tls.enabled
+    endpoints = list(listen or [f"{'tls' if tls else 'tcp'}/127.0.0.1:7447"])
     try:
-        session = open_session("router", endpoints, list(connect or []), False)
+        serve_router(cfg, endpoints, list(connect or []), stop)
     except ValueError as err:
         typer.echo(f"router: {err}", err=True)
         raise typer.Exit(2) from err
-    typer.echo(f"router listening on {', '.join(endpoints)}", err=True)
-    try:
-        stop.wait()
-    finally:
-        session.close()
 
 
 @app.command()

@@ -6,7 +6,8 @@ Loop per iteration t (one step in each of the actor's envs):
     if env_steps > learning_starts and t % train_freq == 0:
         replay.sample(batch) -> learner.update -> replay.update_priorities (prioritised)
         a newer learner version -> actor.set_weights (publish_every controls how often)
-    every evaluator.every_steps env steps: evaluator.evaluate(learner weights)
+    at every multiple of evaluator.every_steps env steps (EvalSchedule, as the evaluator
+    service): evaluator.evaluate(learner weights)
 
 Everything random is seeded from ``cfg.seed`` (network init, env resets, policy draws, replay
 sampling), so the same config gives the same history bit for bit on the same machine and
@@ -25,7 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from adfq.config import RunConfig, derive_seed
 from services.actor.core import ActorCore, make_env_factory
-from services.evaluator.core import EvaluatorCore
+from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.learner.core import LearnerCore
 from services.replay.core import ReplayCore
 
@@ -98,8 +99,7 @@ def train(
     actor.set_weights(learner.state_dict(), learner.version)
     history = History()
     lc = cfg.learner
-    every = cfg.evaluator.every_steps
-    next_eval = every
+    schedule = EvalSchedule(cfg.evaluator.every_steps)
     iteration = 0
 
     bar, own_bar = _progress(progress)
@@ -130,10 +130,10 @@ def train(
                     actor.set_weights(learner.state_dict(), learner.version)
                 if learner.step % _TRAIN_LOG_EVERY == 0:
                     history.train.append({**metrics, "env_step": actor.env_steps})
-            if actor.env_steps >= next_eval:
+            if schedule.due(actor.env_steps):
                 result = evaluator.evaluate(learner.state_dict(), learner.version, actor.env_steps)
                 history.evals.append(result)
-                next_eval += every
+                schedule.taken(actor.env_steps)
                 if eval_callback is not None:
                     eval_callback(result)
                 if bar is not None and task is not None:

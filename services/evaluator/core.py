@@ -1,18 +1,19 @@
-"""Evaluator core: runs the current weights for a few episodes on fixed seeds (thesis 5.4.1:
-every 2000 steps, 5 episodes, epsilon-greedy with epsilon = 0.05 on the greedy policy argmax mu).
+"""Evaluator core: runs published weights through their env family's protocol.
 
-Besides the returns it measures the overestimation of Fig 5.6: the mean predicted value of the
-chosen actions along the evaluation episodes (mu(s, a) for ADFQ, Q(s, a) for DQN) next to the
-mean discounted return actually collected from those states onward (a truncated episode's tail
-beyond the time limit is not counted). The episode seeds and the policy's random draws are the
-same at every evaluation, so two evaluations of the same weights give the same numbers.
+The protocol comes from ``envs.protocols.lookup(cfg.env.id)``: tracking (chapter 7: in-sight
+at the run's q and v_max, navigation and discovery on training and unseen maps, two-target
+when N = 2; J-bar, eta, discovery rate, collision attempts with their SDs), CartPole
+(section 5.4.1: 5 episodes at epsilon = 0.05, with the Fig 5.6 overestimation inputs: the
+mean predicted value of the chosen actions next to the mean discounted return collected from
+those states), Atari (``evaluator.episodes`` at ``evaluator.eps``), tabular and the others.
+The episode seeds and the policy's draws are the protocol's, the same at every evaluation,
+so two evaluations of the same weights give the same numbers and curves compare across
+versions and runs.
 
-On the chapter-7 tracking envs it also runs a slice of the section 7.4.3 protocol on fixed
-seeds (``evaluator.protocol_episodes`` per set, epsilon-greedy on the means with
-``evaluator.eps``): the normalised
-information J-bar of the in-sight set at q = 0.02 and the discovery rate and collision
-attempts of the navigation set on training maps, so a live run shows whether it learns to
-track and to find a target; ``adfq-train reproduce tracking`` runs the whole protocol.
+``EvalSchedule`` is the one schedule of inline and distributed runs: an evaluation is due at
+every multiple of ``evaluator.every_steps`` env steps (transitions summed over all actors);
+when several multiples pass during one evaluation, the next takes the newest weights once and
+the passed ones are counted as skipped.
 
 No sockets, no threads; the Zenoh evaluator service wraps it.
 """
@@ -23,165 +24,122 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 
-from adfq.config import RunConfig, derive_seed
-from adfq.nets import build_network
-from adfq.policies import Policy
+from adfq.config import RunConfig
+from envs.protocols import EvalContext, EvalProtocol, lookup, run_protocol
+from services.evaluator.policy import NetworkPolicy, build_eval_network
 
-__all__ = ["EvaluatorCore", "TRACKING_ENVS"]
+__all__ = ["EvalSchedule", "EvaluatorCore", "TRACKING_ENVS"]
 
 TRACKING_ENVS = ("adfq/ATTN-v0", "adfq/TargetTracking-v1")
-"""Env ids evaluated with the chapter-7 protocol slice as well as by their return."""
-PROTOCOL_SETS = {"in-sight/q=0.02": "insight", "navigation/train": "navigation"}
-"""Chapter-7 sets of the live evaluation -> the prefix of their result keys."""
+"""Env ids evaluated with the chapter-7 protocol (registered in ``envs.protocols``)."""
 
 
-class _NetworkPolicy:
-    """``act(obs)``: epsilon-greedy on the network's means (the protocol's evaluation policy).
+class EvalSchedule:
+    """Due at env steps ``every, 2 every, ...``; ``taken(step)`` moves past ``step``.
 
-    Epsilon (the author's ``test_eps``, 0.05) matters here: a purely greedy policy repeats one
-    bad choice against a wall for the rest of a tracking episode.
+    Args:
+        every: ``evaluator.every_steps``.
+        after: the env step of the last evaluation (a resumed run), or 0.
     """
 
-    def __init__(self, net: torch.nn.Module, policy: Policy) -> None:
-        self.net = net
-        self.policy = policy
+    def __init__(self, every: int, after: int = 0) -> None:
+        if every < 1:
+            raise ValueError(f"every_steps: must be >= 1 (got {every})")
+        self.every = every
+        self.next_due = (after // every + 1) * every
+        self.skipped = 0
 
-    def act(self, obs: Any) -> int:
-        with torch.no_grad():
-            out = self.net(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
-        values = out[0] if isinstance(out, tuple) else out
-        return int(self.policy(values, 0)[0])
+    def due(self, env_steps: int) -> bool:
+        """Whether an evaluation is due at ``env_steps``."""
+        return env_steps >= self.next_due
+
+    def taken(self, env_steps: int) -> int:
+        """Record an evaluation at ``env_steps``; returns the due points it stood in for
+        beyond the first (also added to ``skipped``)."""
+        if env_steps < self.next_due:
+            return 0
+        passed = (env_steps - self.next_due) // self.every + 1
+        self.next_due += passed * self.every
+        skipped = passed - 1
+        self.skipped += skipped
+        return skipped
 
 
 class EvaluatorCore:
-    """Evaluates published weights on ``cfg.evaluator.episodes`` fixed-seed episodes.
+    """Evaluates published weights with the protocol of ``cfg.env.id``.
 
     Args:
         cfg: the run config.
-        env_factory: builds one env (``envs.env_factory`` of ``cfg.env`` by default).
+        env_factory: builds one env (``envs.env_factory`` of ``cfg.env`` by default); it is
+            used for the protocol's episodes that need no options of their own.
+        protocol: instead of the registry's.
     """
 
-    def __init__(self, cfg: RunConfig, env_factory: Callable[[], gym.Env] | None = None) -> None:
-        if env_factory is None:
-            from envs import env_factory as make
+    def __init__(
+        self,
+        cfg: RunConfig,
+        env_factory: Callable[[], gym.Env] | None = None,
+        protocol: EvalProtocol | None = None,
+    ) -> None:
+        from envs import env_factory as make
 
-            env_factory = make(cfg.env.id, cfg.env.kwargs)
         self.cfg = cfg
-        self.env = env_factory()
+        self.protocol = protocol or lookup(cfg.env.id)
+        plain = env_factory or make(cfg.env.id, cfg.env.kwargs)
+        self._plain = plain
+
+        def make_env(**overrides: Any) -> gym.Env:
+            if not overrides:
+                return plain()
+            return make(cfg.env.id, {**cfg.env.kwargs, **overrides})()
+
+        self.make_env = make_env
+        self.env = plain()
         space = self.env.action_space
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
         self.num_actions = int(space.n)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(derive_seed(cfg.seed, "eval-net"))
-            self.net = build_network(cfg, self.env.observation_space, self.num_actions)
-        self.net.eval().requires_grad_(False)
-        self.seeds = [
-            derive_seed(cfg.seed, "eval-episode", i) for i in range(cfg.evaluator.episodes)
-        ]
-        self.protocol_sets: list[Any] = []
-        if cfg.env.id in TRACKING_ENVS and cfg.evaluator.protocol_episodes > 0:
-            from envs.tracking.evaluation import protocol_sets
+        self.net = build_eval_network(cfg, self.env.observation_space, self.num_actions)
 
-            chosen = protocol_sets(
-                episodes=cfg.evaluator.protocol_episodes, protocols=("in-sight", "navigation")
-            )
-            self.protocol_sets = [s for s in chosen if s.label in PROTOCOL_SETS]
-
-    def _protocol(self) -> dict[str, float]:
-        """The chapter-7 slice (empty for other envs): J-bar, discovery, collision attempts."""
-        if not self.protocol_sets:
-            return {}
-        import gymnasium
-
-        from envs.tracking.evaluation import evaluate
-
-        def make(**kwargs: Any) -> gym.Env:
-            return gymnasium.make(f"envs:{self.cfg.env.id}", **{**self.cfg.env.kwargs, **kwargs})
-
-        policy = Policy(
-            "egreedy",
-            seed=derive_seed(self.cfg.seed, "eval-protocol-policy"),
-            fixed_eps=self.cfg.evaluator.eps,
+    def context(
+        self, episodes: int | None = None, should_stop: Callable[[], bool] | None = None
+    ) -> EvalContext:
+        """The protocol context of the network as it is loaded now."""
+        return EvalContext(
+            self.cfg,
+            lambda eps, seed: NetworkPolicy(self.net, eps, seed),
+            self.make_env,
+            episodes,
+            should_stop or (lambda: False),
         )
-        rows = evaluate(
-            {"learner": _NetworkPolicy(self.net, policy)},
-            self.protocol_sets,
-            make_env=make,
-            progress=False,
-        )
-        out: dict[str, float] = {}
-        for label, prefix in PROTOCOL_SETS.items():
-            mine = [r for r in rows if r["set"] == label]
-            if not mine:
-                continue
-            if prefix == "insight":
-                out["insight_J_bar"] = float(np.mean([r["J_bar"] for r in mine]))
-            else:
-                out[f"{prefix}_discovery"] = float(np.mean([r["discovered"] for r in mine]))
-                out[f"{prefix}_collisions"] = float(np.mean([r["collisions"] for r in mine]))
-        return out
 
     def evaluate(
-        self, state_dict: dict[str, torch.Tensor], version: int, step: int | None = None
+        self,
+        state_dict: dict[str, torch.Tensor],
+        version: int,
+        step: int | None = None,
+        episodes: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, Any]:
-        """Run the evaluation episodes with these weights.
+        """Run the protocol with these weights.
 
         Args:
             state_dict: online network weights (``LearnerCore.state_dict()``).
             version: their weights version (echoed in the result).
             step: the run's env step (echoed in the result).
+            episodes: episodes per set instead of the config's.
+            should_stop: polled between episodes (``envs.protocols.EvaluationStopped``).
 
         Returns:
-            dict with version, step, returns (list), return_mean, return_std, length_mean,
-            q_mean (mean predicted value of the chosen actions) and discounted_return_mean;
-            on chapter-7 envs also insight_J_bar, navigation_discovery and
-            navigation_collisions.
+            ``version``, ``step``, ``protocol``, ``headline`` and the protocol's scalars
+            (``return_mean``, ``return_std``, ``length_mean``, ``q_mean``,
+            ``discounted_return_mean``, ...; see ``envs.protocols``).
+
+        Raises:
+            RuntimeError: weights that do not fit the network.
         """
         self.net.load_state_dict(state_dict)
-        gamma = self.cfg.algo.gamma
-        policy = Policy(
-            "egreedy",
-            seed=derive_seed(self.cfg.seed, "eval-policy"),
-            fixed_eps=self.cfg.evaluator.eps,
-        )
-        returns: list[float] = []
-        lengths: list[int] = []
-        q_values: list[float] = []
-        disc_returns: list[float] = []
-        for seed in self.seeds:
-            obs, _ = self.env.reset(seed=seed)
-            rewards: list[float] = []
-            while True:
-                x = torch.as_tensor(np.asarray(obs)).unsqueeze(0)
-                with torch.no_grad():
-                    out = self.net(x)
-                values = out[0] if isinstance(out, tuple) else out
-                action = int(policy(values, 0)[0])
-                q_values.append(float(values[0, action]))
-                obs, reward, terminated, truncated, _ = self.env.step(action)
-                rewards.append(float(reward))
-                if terminated or truncated:
-                    break
-            returns.append(sum(rewards))
-            lengths.append(len(rewards))
-            g = 0.0
-            tail = []
-            for r in reversed(rewards):
-                g = r + gamma * g
-                tail.append(g)
-            disc_returns.extend(reversed(tail))
-        return {
-            "version": version,
-            "step": step,
-            "returns": returns,
-            "return_mean": float(np.mean(returns)),
-            "return_std": float(np.std(returns)),
-            "length_mean": float(np.mean(lengths)),
-            "q_mean": float(np.mean(q_values)),
-            "discounted_return_mean": float(np.mean(disc_returns)),
-            **self._protocol(),
-        }
+        results = run_protocol(self.protocol, self.context(episodes, should_stop))
+        return {"version": version, "step": step, **results}

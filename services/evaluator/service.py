@@ -1,20 +1,47 @@
-"""The evaluator service: periodic evaluation episodes on the latest published weights.
+"""The evaluator service: the env family's protocol on the newest weights, on schedule.
 
-It follows `weights` through a keep-latest channel and evaluates the newest version once
-the learner has advanced `evaluator.every_steps` updates past the last evaluated one (so
-evaluation never queues up behind training), publishes the result on `metrics/eval` and
-records it as JSON in its MCAP file. The full thesis protocols are `envs/tracking`'s.
+Schedule, in env steps (transitions summed over all actors, the unit of every step count in
+the config): an evaluation is due at each multiple of ``evaluator.every_steps``
+(``EvalSchedule``, the inline trainer's too). The env-step count is the replay's ``inserted``
+total from its stats (``adfq/<run>/stats/replay/*``), not the learner's update count. When
+due, the newest weights version received is evaluated; versions superseded before that are
+counted (``skipped_versions``), and due points that passed during a long evaluation are
+counted too (``skipped_due``), so evaluation never queues up behind training. On a (re)start
+the first due point is the latest one already passed, evaluated once.
+
+Each result goes out on ``metrics/eval`` and into the MCAP recording (``/metrics/eval``); the
+best by the protocol's headline metric is kept as ``checkpoints/best.safetensors`` (+ JSON).
+An evaluation that raises (a broken env, weights that do not fit) is logged, counted
+(``eval_errors``), published as a result with an ``error`` field, and the service goes on.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
+from typing import Any
 
 from adfq import wire
 from adfq.transport import METRICS, declare_publisher, subscribe
-from services.evaluator.core import EvaluatorCore
+from envs.protocols import EvaluationStopped
+from services.evaluator.best import BestCheckpoint, best_path
+from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.runtime import Endpoints, ServiceShell, run_service
+
+SUMMARY_KEYS = ("version", "step", "return_mean", "return_std", "q_mean")
+"""Result fields repeated in the stats as ``last_<key>``."""
+
+
+def finite(result: dict[str, Any]) -> dict[str, Any]:
+    """The scalar fields of a result, non-finite floats as None (JSON and the wire take no NaN)."""
+    out: dict[str, Any] = {}
+    for k, v in result.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+        elif v is None or isinstance(v, str | int | float):
+            out[k] = v
+    return out
 
 
 class EvaluatorService:
@@ -26,52 +53,129 @@ class EvaluatorService:
         self.weights_in = shell.own(
             subscribe(shell.session, shell.keys.weights, capacity=1, keep_latest=True)
         )
+        # Every replay service's stats (one per run today); the newest says the env steps.
+        self.replay_in = shell.own(
+            subscribe(
+                shell.session, f"{shell.keys.prefix}/stats/replay/*", capacity=4, keep_latest=True
+            )
+        )
         self.metrics_pub = shell.own(
             declare_publisher(shell.session, shell.keys.metrics_eval, METRICS)
         )
-        self.last_step: int | None = None
-        self.last: dict = {}
+        self.best = BestCheckpoint(best_path(shell.run_dir), shell.log)
+        self.schedule: EvalSchedule | None = None
+        self.env_steps: int | None = None
+        self._weights: bytes | None = None
+        self.last: dict[str, Any] = {}
         self.evaluations = 0
+        self.eval_errors = 0
+        self.skipped_versions = 0
+        self.last_error: str | None = None
+        self.eval_cpu_s: float | None = None
 
     def run(self) -> None:
         shell = self.shell
-        every = shell.cfg.evaluator.every_steps
         while not shell.stop.is_set():
-            sample = self.weights_in.recv(timeout=0.2)
-            if sample is not None:
-                msg = shell.decode(sample.payload.to_bytes(), wire.Weights, "weights")
-                due = msg is not None and (
-                    self.last_step is None or msg.learner_step - self.last_step >= every
-                )
-                if due:
-                    self._evaluate(msg)
             if shell.stats_due():
-                shell.publish_stats({"evaluations": self.evaluations, **self._summary()})
+                shell.publish_stats(self.stats())
+            self.poll(timeout=0.2)
+            if self._weights is not None and self.schedule is not None:
+                if self.schedule.due(self.env_steps or 0):
+                    self.evaluate_now()
 
-    def _summary(self) -> dict:
-        keys = ("version", "step", "return_mean", "return_std", "q_mean")
-        return {f"last_{k}": self.last.get(k) for k in keys}
+    def poll(self, timeout: float) -> None:
+        """Take the newest replay env-step count and the newest weights that arrived."""
+        for sample in self.replay_in.drain():
+            msg = self.shell.decode(sample.payload.to_bytes(), wire.Stats, "replay stats")
+            inserted = None if msg is None else msg.values.get("inserted")
+            if isinstance(inserted, int) and not isinstance(inserted, bool):
+                self.env_steps = max(self.env_steps or 0, inserted)
+        if self.env_steps is not None and self.schedule is None:
+            every = self.shell.cfg.evaluator.every_steps
+            self.schedule = EvalSchedule(every, after=max(self.env_steps - every, 0))
+        sample = self.weights_in.recv(timeout=timeout)
+        if sample is not None:
+            if self._weights is not None:
+                self.skipped_versions += 1
+            self._weights = sample.payload.to_bytes()
 
-    def _evaluate(self, msg: wire.Weights) -> None:
-        try:
-            result = self.core.evaluate(msg.state_dict, msg.version, msg.learner_step)
-        except RuntimeError as err:
-            self.shell.rejects.reject(wire.WireError(wire.Problem.SHAPE, str(err)), "weights")
+    def stats(self) -> dict[str, Any]:
+        """The service's counters and the last result's summary."""
+        schedule = self.schedule
+        return {
+            "evaluations": self.evaluations,
+            "eval_errors": self.eval_errors,
+            "skipped_versions": self.skipped_versions,
+            "skipped_due": schedule.skipped if schedule is not None else 0,
+            "env_steps": self.env_steps,
+            "next_due_step": schedule.next_due if schedule is not None else None,
+            "protocol": self.core.protocol.name,
+            "best_version": self.best.version,
+            "best_score": self.best.score,
+            "last_error": self.last_error,
+            "last_eval_cpu_s": self.eval_cpu_s,
+            **{f"last_{k}": self.last.get(k) for k in SUMMARY_KEYS},
+        }
+
+    def evaluate_now(self) -> None:
+        """Evaluate the newest weights at the current env step (due or not)."""
+        assert self._weights is not None and self.schedule is not None
+        step = self.env_steps or 0
+        self.schedule.taken(step)
+        data, self._weights = self._weights, None
+        msg = self.shell.decode(data, wire.Weights, "weights")
+        if msg is None:
             return
-        self.last_step = msg.learner_step
+        cpu = time.process_time()
+        try:
+            result = self.core.evaluate(
+                msg.state_dict, msg.version, step, should_stop=self.shell.stop.is_set
+            )
+        except EvaluationStopped:
+            return
+        except Exception as err:  # a broken env or bad weights: report, keep serving
+            self._failed(msg, step, err)
+            return
+        self.eval_cpu_s = round(time.process_time() - cpu, 3)
+        result = finite({**result, "learner_step": msg.learner_step, "cpu_s": self.eval_cpu_s})
         self.last = result
         self.evaluations += 1
-        scalars = {k: v for k, v in result.items() if not isinstance(v, list)}
-        stats = wire.Stats("evaluator", self.shell.service_id, time.time_ns(), scalars)
-        self.metrics_pub.put(wire.encode(stats, self.shell.run))
-        self.shell.recorder.metric("/metrics/eval", result)
+        if self.best.offer(result, msg.state_dict):
+            result["best"] = True
+        self._publish(result)
+        headline = result["headline"]
         self.shell.log.info(
-            "version %d (step %d): return %.1f +- %.1f",
+            "version %d (env step %d): %s %s, return %s",
             msg.version,
-            msg.learner_step,
-            result["return_mean"],
-            result["return_std"],
+            step,
+            headline,
+            result.get(headline),
+            result.get("return_mean"),
         )
+
+    def _failed(self, msg: wire.Weights, step: int, err: Exception) -> None:
+        self.eval_errors += 1
+        self.last_error = f"{type(err).__name__}: {err}"
+        self.shell.log.error(
+            "evaluation of version %d failed: %s", msg.version, self.last_error, exc_info=err
+        )
+        self._publish(
+            {
+                "version": msg.version,
+                "step": step,
+                "learner_step": msg.learner_step,
+                "protocol": self.core.protocol.name,
+                "error": self.last_error[:500],
+            }
+        )
+
+    def _publish(self, result: dict[str, Any]) -> None:
+        stats = wire.Stats("evaluator", self.shell.service_id, time.time_ns(), result)
+        try:
+            self.metrics_pub.put(wire.encode(stats, self.shell.run))
+        except wire.WireError as err:
+            self.shell.log.warning("evaluation result not sent: %s", err)
+        self.shell.recorder.metric("/metrics/eval", result)
 
 
 def main(run_dir: Path, endpoints: Endpoints, service_id: str = "0") -> None:

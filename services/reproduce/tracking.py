@@ -122,7 +122,8 @@ def chapter6_config(algo: str, domain: str, seed: int, total_steps: int) -> Any:
 
 
 class NetworkPolicy:
-    """Greedy (or epsilon-greedy) policy of a trained network: ``act(obs) -> action``.
+    """The evaluator's policy (``services.evaluator.policy.NetworkPolicy``: epsilon-greedy on
+    the means) of a trained network given by the run's config and weights: ``act(obs)``.
 
     Args:
         cfg: the run's config (network shape).
@@ -135,26 +136,15 @@ class NetworkPolicy:
     def __init__(
         self, cfg: Any, weights: dict[str, Any], obs_space: Any, eps: float = 0.0, seed: int = 0
     ) -> None:
-        import numpy as np
-        import torch
+        from services.evaluator.policy import NetworkPolicy as EvalPolicy
+        from services.evaluator.policy import build_eval_network
 
-        from adfq.nets import build_network
-
-        self.net = build_network(cfg, obs_space, 12)
-        self.net.load_state_dict(weights)
-        self.net.eval().requires_grad_(False)
-        self.eps = eps
-        self.rng = np.random.default_rng(seed)
-        self._torch = torch
+        net = build_eval_network(cfg, obs_space, 12)
+        net.load_state_dict(weights)
+        self.policy = EvalPolicy(net, eps, seed)
 
     def act(self, obs: Any) -> int:
-        if self.eps > 0 and self.rng.random() < self.eps:
-            return int(self.rng.integers(12))
-        x = self._torch.as_tensor(obs, dtype=self._torch.float32).unsqueeze(0)
-        with self._torch.no_grad():
-            out = self.net(x)
-        values = out[0] if isinstance(out, tuple) else out
-        return int(values[0].argmax())
+        return self.policy.act(obs)
 
 
 def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:

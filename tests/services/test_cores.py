@@ -93,9 +93,9 @@ def test_sequence_gaps_duplicates_restarts():
     assert replay.add(_transitions(2), "a", 1, 4)  # lost 2 and 3
     assert not replay.add(_transitions(2), "a", 1, 4)  # duplicate: dropped
     assert replay.add(_transitions(2), "a", 2, 0)  # restarted actor
-    assert replay.add(_transitions(2), "b", 9, 7)  # first contact: no gap
+    assert replay.add(_transitions(2), "b", 9, 7)  # first contact at 7: 0..6 were lost
     stats = replay.stats()
-    assert (stats["gaps"], stats["duplicates"], stats["restarts"]) == (2, 1, 1)
+    assert (stats["gaps"], stats["duplicates"], stats["restarts"]) == (2 + 7, 1, 1)
     assert stats["size"] == len(replay) == 10
     assert stats["actors"]["a"]["transitions"] == 8
 
@@ -250,24 +250,28 @@ def test_evaluator_is_repeatable_and_reports_overestimation_inputs():
     r1 = evaluator.evaluate(learner.state_dict(), learner.version, step=0)
     r2 = evaluator.evaluate(learner.state_dict(), learner.version, step=0)
     assert r1 == r2
-    assert len(r1["returns"]) == 2
+    assert (r1["protocol"], r1["episodes"], r1["eps"]) == ("cartpole", 2, 0.05)
     assert r1["q_mean"] == pytest.approx(cfg.algo.mu0)
     # Rewards are +1 per step, so every discounted return-to-go lies in [1, 1/(1-gamma)].
     assert 1.0 <= r1["discounted_return_mean"] <= 1 / (1 - cfg.algo.gamma)
     assert math.isclose(r1["return_mean"], r1["length_mean"])
-    assert "insight_J_bar" not in r1  # the chapter-7 slice is for tracking envs only
+    assert "insight_J_bar" not in r1  # the chapter-7 protocol is for tracking envs only
 
 
-def test_evaluator_runs_the_chapter7_slice_on_tracking_envs():
-    """ATTN: in-sight J-bar (q 0.02) and navigation discovery/collisions, same at every call."""
-    cfg = load_config(None, ["evaluator.episodes=1", "evaluator.protocol_episodes=2"], base="attn")
+def test_evaluator_runs_the_chapter7_protocol_on_tracking_envs():
+    """ATTN: in-sight J-bar, navigation/discovery rates and collisions, same at every call."""
+    cfg = load_config(None, ["evaluator.episodes=1", "evaluator.protocol_episodes=1"], base="attn")
     evaluator = EvaluatorCore(cfg)
-    assert [s.label for s in evaluator.protocol_sets] == ["in-sight/q=0.02", "navigation/train"]
+    assert evaluator.protocol.name == "tracking"
     learner = LearnerCore(cfg, evaluator.env.observation_space, evaluator.num_actions)
     r1 = evaluator.evaluate(learner.state_dict(), learner.version, step=0)
-    assert 0.0 <= r1["insight_J_bar"] <= 1.0
-    assert r1["navigation_discovery"] in (0.0, 0.5, 1.0)
-    assert r1["navigation_collisions"] >= 0.0
+    assert -1e-9 <= r1["insight_J_bar"] <= 1.0
+    for prefix in ("navigation", "navigation_unseen", "discovery", "discovery_unseen"):
+        assert r1[f"{prefix}_discovery"] in (0.0, 1.0)
+        assert r1[f"{prefix}_collisions"] >= 0.0
+        assert r1[f"{prefix}_J_bar_sd"] == 0.0  # one episode per set
+    assert r1["headline"] == "protocol_J_bar"
     assert evaluator.evaluate(learner.state_dict(), learner.version, step=0) == r1
-    off = EvaluatorCore(load_config(None, ["evaluator.protocol_episodes=0"], base="attn"))
-    assert off.protocol_sets == []
+    off = load_config(None, ["evaluator.episodes=1", "evaluator.protocol_episodes=0"], base="attn")
+    result = EvaluatorCore(off).evaluate(learner.state_dict(), learner.version)
+    assert "insight_J_bar" not in result and result["headline"] == "return_mean"

@@ -1,0 +1,223 @@
+"""``adfq-train evaluate``: the live evaluator's protocol, offline, on a run folder's checkpoint.
+
+``--checkpoint best`` (``checkpoints/best.safetensors``, the evaluator's best version),
+``latest`` (the learner's ``checkpoints/learner.safetensors``) or a path to either kind. The
+protocol is the env family's (``envs.protocols``), with the same seeded episodes as every
+live evaluation, so the numbers are those the run's curves show. ``--against planner`` plays
+the identical episodes with the protocol's search-planner baseline (tracking only).
+
+Prints a table and writes ``evaluation-<checkpoint>.json`` and ``.md`` into the run folder.
+Bad input (no run folder, no config, no checkpoint, a baseline the protocol lacks) is one
+line on stderr and exit 2. Top-level imports stay light so the CLI starts at once.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["command", "evaluate_run", "format_table"]
+
+HIDDEN = {"protocol", "headline", "version", "step"}
+"""Result fields shown in the header rather than as table rows."""
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"evaluate: {message}", err=True)
+    return typer.Exit(2)
+
+
+def _checkpoint_file(run_dir: Path, checkpoint: str) -> tuple[Path, str]:
+    """(file, label) of ``--checkpoint``."""
+    from services.evaluator.best import best_path
+    from services.learner.service import checkpoint_path
+
+    if checkpoint == "best":
+        return best_path(run_dir), "best"
+    if checkpoint == "latest":
+        return checkpoint_path(run_dir), "latest"
+    path = Path(checkpoint)
+    return path, path.stem
+
+
+def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(network weights, checkpoint metadata) of a learner or best checkpoint (or the previous
+    copy beside it when the latest does not load)."""
+    import logging
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    from adfq.atomic import load_latest
+    from services.evaluator.policy import network_weights
+
+    def load(p: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+        with safe_open(str(p), framework="pt") as f:
+            raw = (f.metadata() or {}).get("meta")
+        return network_weights(load_file(str(p))), json.loads(raw) if raw else {}
+
+    return load_latest(path, load, logging.getLogger("adfq.evaluate"))[0]
+
+
+def _cell(results: dict[str, Any], key: str) -> str:
+    value = results.get(key)
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        sd = results.get("return_std" if key == "return_mean" else f"{key}_sd")
+        text = f"{round(value, 3) + 0.0:.3f}"
+        if isinstance(sd, float) and math.isfinite(sd):
+            text += f" ± {sd:.3f}"
+        return text
+    return str(value)
+
+
+def _rows(columns: dict[str, dict[str, Any]]) -> list[str]:
+    keys: list[str] = []
+    for results in columns.values():
+        keys += [k for k in results if k not in keys and k not in HIDDEN]
+    return [k for k in keys if not k.endswith("_sd") and k != "return_std"]
+
+
+def format_table(columns: dict[str, dict[str, Any]]) -> str:
+    """A markdown table: one row per metric (mean ± SD), one column per policy."""
+    head = ["metric", *columns]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key in _rows(columns):
+        lines.append("| " + " | ".join([key, *(_cell(r, key) for r in columns.values())]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _print_table(title: str, columns: dict[str, dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    for name in columns:
+        table.add_column(name, justify="right")
+    for key in _rows(columns):
+        table.add_row(key, *(_cell(r, key) for r in columns.values()))
+    Console().print(table)
+
+
+def evaluate_run(
+    run_dir: Path,
+    checkpoint: str = "best",
+    against: str | None = None,
+    episodes: int | None = None,
+    planner_budget: float = 0.5,
+) -> dict[str, Any]:
+    """Evaluate a run folder's checkpoint with its protocol (and a baseline).
+
+    Args:
+        run_dir: the run folder (with ``config.toml``).
+        checkpoint: ``best``, ``latest`` or a path.
+        against: a baseline of the protocol (``planner``) or None.
+        episodes: episodes per set instead of the config's.
+        planner_budget: the baseline's seconds per plan.
+
+    Returns:
+        The record written to ``evaluation-<checkpoint>.json``.
+
+    Raises:
+        typer.Exit: code 2 after one line on stderr for bad input.
+    """
+    import torch
+    from pydantic import ValidationError
+
+    from adfq.config import format_validation_error, load_config
+    from envs.protocols import EvalContext, lookup, run_protocol
+
+    saved = run_dir / "config.toml"
+    if not run_dir.is_dir():
+        raise _fail(f"--run-dir: {run_dir} is not a folder")
+    if not saved.is_file():
+        raise _fail(f"--run-dir: {run_dir} has no config.toml (not a run folder)")
+    try:
+        cfg = load_config(saved)
+    except ValidationError as err:
+        raise _fail(f"{saved}: {format_validation_error(err)}") from err
+    except ValueError as err:
+        raise _fail(f"{saved}: {err}") from err
+    protocol = lookup(cfg.env.id)
+    if against is not None and against not in protocol.baselines:
+        have = ", ".join(protocol.baselines) or "none"
+        raise _fail(
+            f"--against {against}: the {protocol.name} protocol of {cfg.env.id} has no such "
+            f"baseline (it has: {have}; the planner plays tracking runs only)"
+        )
+    path, label = _checkpoint_file(run_dir, checkpoint)
+    try:
+        weights, meta = _load_weights(path)
+    except FileNotFoundError as err:
+        raise _fail(f"--checkpoint {checkpoint}: no checkpoint at {path}") from err
+    except Exception as err:  # a damaged or foreign file: say which and why, in one line
+        raise _fail(f"--checkpoint {checkpoint}: {path} does not load ({err})") from err
+
+    from services.evaluator.core import EvaluatorCore
+
+    torch.set_num_threads(1)
+    core = EvaluatorCore(cfg)
+    cpu = time.process_time()
+    try:
+        result = core.evaluate(weights, meta.get("version", -1), meta.get("step"), episodes)
+    except RuntimeError as err:
+        raise _fail(f"--checkpoint {checkpoint}: weights do not fit the run's network") from err
+    cpu_s = time.process_time() - cpu
+    columns = {label: result}
+    if against is not None:
+        factory = protocol.baselines[against](planner_budget)
+        ctx = EvalContext(cfg, factory, core.make_env, episodes)
+        columns[against] = run_protocol(protocol, ctx)
+    record = {
+        "run_dir": str(run_dir),
+        "env": cfg.env.id,
+        "protocol": protocol.name,
+        "headline": result["headline"],
+        "checkpoint": str(path),
+        "version": meta.get("version"),
+        "step": meta.get("step"),
+        "episodes": episodes,
+        "cpu_s": round(cpu_s, 3),
+        "results": columns,
+    }
+    if against == "planner":
+        record["planner_budget_s"] = planner_budget
+    title = (
+        f"{cfg.name}: {protocol.name} protocol, {label} checkpoint (version "
+        f"{meta.get('version', '-')}, step {meta.get('step', '-')}), headline "
+        f"{result['headline']}"
+    )
+    out = run_dir / f"evaluation-{label}"
+    out.with_suffix(".json").write_text(json.dumps(record, indent=1))
+    out.with_suffix(".md").write_text(f"# {title}\n\n{format_table(columns)}")
+    _print_table(title, columns)
+    typer.echo(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.md')}")
+    return record
+
+
+def command(
+    run_dir: Annotated[Path, typer.Option("--run-dir", help="the run folder")],
+    checkpoint: Annotated[
+        str, typer.Option("--checkpoint", help="best, latest or a checkpoint file")
+    ] = "best",
+    against: Annotated[
+        str | None,
+        typer.Option("--against", help="also play the episodes with a baseline: planner"),
+    ] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option("--episodes", min=1, help="episodes per set (default: the run's config)"),
+    ] = None,
+    planner_budget: Annotated[
+        float, typer.Option("--planner-budget", min=0.001, help="planner seconds per plan")
+    ] = 0.5,
+) -> None:
+    """Run the evaluator's protocol on a run's checkpoint; print and save the scores."""
+    evaluate_run(run_dir, checkpoint, against, episodes, planner_budget)

@@ -1,0 +1,64 @@
+"""The evaluation policy of a trained network: epsilon-greedy on its means (Q for DQN, mu for
+ADFQ), as every thesis protocol evaluates (sections 4.4, 5.4, 7.4.3).
+
+One class for the live evaluator, ``adfq-train evaluate`` and ``reproduce tracking``. Epsilon
+(the author's ``test_eps``, 0.05) matters on tracking: a purely greedy policy repeats one bad
+choice against a wall for the rest of an episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from adfq.policies import Policy
+
+__all__ = ["NetworkPolicy", "build_eval_network", "network_weights"]
+
+
+def build_eval_network(cfg: Any, obs_space: Any, num_actions: int) -> torch.nn.Module:
+    """The run's network in eval mode without gradients (weights are loaded afterwards)."""
+    from adfq.config import derive_seed
+    from adfq.nets import build_network
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(derive_seed(cfg.seed, "eval-net"))
+        net = build_network(cfg, obs_space, num_actions)
+    return net.eval().requires_grad_(False)
+
+
+def network_weights(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The online network's weights of a learner checkpoint (``net.*`` keys, prefix dropped);
+    a plain state dict passes unchanged."""
+    if any(k.startswith("net.") for k in tensors):
+        return {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
+    return dict(tensors)
+
+
+class NetworkPolicy:
+    """``act(obs) -> action``: epsilon-greedy on the network's means.
+
+    ``last_value`` is the predicted value (mean) of the last chosen action, the Fig 5.6
+    overestimation input.
+
+    Args:
+        net: the network (a Q network, or a Q-belief network returning ``(mu, rho)``).
+        eps: probability of a uniformly random action.
+        seed: seed of the epsilon draws.
+    """
+
+    def __init__(self, net: torch.nn.Module, eps: float = 0.0, seed: int = 0) -> None:
+        self.net = net
+        self.policy = Policy("egreedy", seed=seed, fixed_eps=eps)
+        self.last_value: float | None = None
+
+    def act(self, obs: Any) -> int:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
+        with torch.no_grad():
+            out = self.net(x)
+        values = out[0] if isinstance(out, tuple) else out
+        action = int(self.policy(values, 0)[0])
+        self.last_value = float(values[0, action])
+        return action
