@@ -139,9 +139,13 @@ def acl_rules(run: str, num_actors: int, *, by_cert: bool, by_user: bool) -> dic
 
 
 def session_security(
-    transport: TransportConfig, run: str, num_actors: int, who: str
+    transport: TransportConfig, run: str, num_actors: int, who: str, *, router: bool = False
 ) -> Security | None:
     """The `Security` of identity `who` in a run (None: the run is not secured).
+
+    Only the router's session (`router=True`) carries the access-control rules: it is the
+    one point every message of a secured run passes (the services are its clients), and
+    rules on a client would judge the router's forwarding, not the original sender.
 
     Raises:
         ValueError: a file named by the config is missing, or `who` has no password.
@@ -163,7 +167,7 @@ def session_security(
             fields["dictionary_file"] = _existing(
                 "transport.auth.dictionary_file", auth.dictionary_file, who
             )
-    if transport.access_control:
+    if router and transport.access_control:
         fields["acl"] = acl_rules(run, num_actors, by_cert=tls.enabled, by_user=auth.enabled)
     return Security(**fields)
 

@@ -112,10 +112,17 @@ def _run_service(
     from services.runtime import CONFIG_FILE, Endpoints
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)], run_dir)
+    connect, listen, mode = endpoints
+    if (cfg.transport.tls.enabled or cfg.transport.auth.enabled) and (mode != "client" or listen):
+        typer.echo(
+            f"{role}: with TLS or auth on, a service is a client of the run's router "
+            "(--mode client, no --listen): the router enforces the access rules",
+            err=True,
+        )
+        raise typer.Exit(2)
     if not (run_dir / CONFIG_FILE).exists():
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
-    connect, listen, mode = endpoints
     where = Endpoints(connect=list(connect or []), listen=list(listen or []), mode=mode)
     main = importlib.import_module(f"services.{role}.service").main
     if role == "actor":
@@ -162,11 +169,16 @@ def launch(
     minutes: Annotated[
         float | None, typer.Option("--minutes", min=0.0, help="stop after this many minutes")
     ] = None,
+    secrets: SecretsOpt = None,
+    secure: Annotated[
+        bool,
+        typer.Option("--secure", help="mTLS + passwords with certificates made in <run>/secrets"),
+    ] = False,
 ) -> None:
     """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
     import time
 
-    overrides = _launch_overrides(overrides, env, steps)
+    overrides = [*_launch_overrides(overrides, env, steps), *secrets_overrides(secrets)]
     if resume:
         if run_dir is None or not (run_dir / "config.toml").exists():
             typer.echo("--resume: needs --run-dir of an existing run (with config.toml)", err=True)
@@ -180,10 +192,16 @@ def launch(
         if (run_dir / "config.toml").exists():
             typer.echo(f"--run-dir: {run_dir} holds a run already; add --resume", err=True)
             raise typer.Exit(2)
+        if secure and secrets is None:
+            from services.access_cli import make_run_secrets
+
+            folder = make_run_secrets(run_dir, cfg.actor.num_actors)
+            cfg = _load(config, [*overrides, *secrets_overrides(folder)], preset=preset)
+    from services.access_cli import credential_problems
     from services.launch import launch as run_launch
     from services.preflight import problems
 
-    found = problems(cfg, run_dir)
+    found = problems(cfg, run_dir) + credential_problems(cfg)
     if found:
         for line in found:
             typer.echo(f"launch: {line}", err=True)
@@ -284,6 +302,7 @@ def status(
     ] = None,
     wait: Annotated[float, typer.Option("--wait", help="seconds to collect stats")] = 2.0,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
+    secrets: SecretsOpt = None,
 ) -> None:
     """List the services alive in a run, with their latest stats."""
     import json
@@ -301,7 +320,10 @@ def status(
     if not connect or not run:
         typer.echo("status: give --connect and --run, or --run-dir of a launch", err=True)
         raise typer.Exit(2)
-    raise typer.Exit(show_status(list(connect), run, wait, as_json=as_json))
+    from services.access_cli import monitor_security
+
+    security = monitor_security(secrets, run_dir)
+    raise typer.Exit(show_status(list(connect), run, wait, as_json=as_json, security=security))
 
 
 @config_app.command("show")

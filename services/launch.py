@@ -26,9 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from adfq import wire
+from adfq import access, wire
 from adfq.config import RunConfig, dump_toml
-from adfq.transport import Keys, local_endpoint, open_session, subscribe
+from adfq.transport import Keys, local_endpoint, subscribe
+from services.access_cli import Router
 from services.runtime import CONFIG_FILE
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
@@ -100,10 +101,19 @@ class Budget:
         return None
 
 
-def service_argv(role: str, service_id: str, run_dir: Path, connect: str) -> list[str]:
-    """The command line that runs one service of the run (the same one a person types)."""
+def service_argv(
+    role: str, service_id: str, run_dir: Path, connect: str, secured: bool = False
+) -> list[str]:
+    """The command line that runs one service of the run (the same one a person types).
+
+    A secured run's services are clients of the router, so all traffic passes its
+    access-control rules; otherwise they are peers that also link to each other directly.
+    """
     argv = [sys.executable, "-m", "services.cli", role, "--run-dir", str(run_dir)]
-    argv += ["--connect", connect, "--listen", "tcp/127.0.0.1:0"]
+    if secured:
+        argv += ["--connect", connect, "--mode", "client"]
+    else:
+        argv += ["--connect", connect, "--listen", "tcp/127.0.0.1:0"]
     if role == "actor":
         argv += ["--actor-id", service_id]
     return argv
@@ -136,8 +146,10 @@ class Launcher:
         self.budget_spent = False
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
-        self.endpoint = local_endpoint()
-        self.session = open_session("router", [self.endpoint], (), False)
+        secured = access.secured(cfg.transport)
+        self.endpoint = local_endpoint("tls" if cfg.transport.tls.enabled else "tcp")
+        self.router = Router(cfg, [self.endpoint])
+        self.session = self.router.session
         self.stats_in = subscribe(self.session, self.keys.stats_all, capacity=4096)
         self.eval_in = subscribe(self.session, self.keys.metrics_eval, capacity=256)
         roles = [("replay", "0"), ("learner", "0"), ("evaluator", "0")]
@@ -146,7 +158,7 @@ class Launcher:
             Child(
                 role,
                 sid,
-                service_argv(role, sid, run_dir, self.endpoint),
+                service_argv(role, sid, run_dir, self.endpoint, secured),
                 run_dir / "logs" / f"{role}-{sid}.log",
             )
             for role, sid in roles
@@ -288,7 +300,7 @@ class Launcher:
         self._collect()
         self.stats_in.close()
         self.eval_in.close()
-        self.session.close()
+        self.router.close()
         summary = self.run_dir / "launch-summary.txt"
         summary.write_text(self.status_line() + "\n")
 

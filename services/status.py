@@ -5,15 +5,15 @@ from __future__ import annotations
 import time
 
 from adfq import wire
-from adfq.transport import Keys, list_alive, open_session, subscribe
+from adfq.transport import Keys, Security, list_alive, open_session, subscribe
 
 
 def collect_status(
-    connect: list[str], run: str, wait_s: float
+    connect: list[str], run: str, wait_s: float, security: Security | None = None
 ) -> tuple[list[str], dict[str, dict]]:
     """(alive services as 'role/id', latest stats per 'role/id') gathered for `wait_s` seconds."""
     keys = Keys(run)
-    with open_session("client", None, connect, False) as session:
+    with open_session("client", None, connect, False, security=security) as session:
         inbox = subscribe(session, keys.stats_all, capacity=4096)
         deadline = time.monotonic() + wait_s
         stats: dict[str, dict] = {}
@@ -31,7 +31,13 @@ def collect_status(
     return alive, stats
 
 
-def show_status(connect: list[str], run: str, wait_s: float, as_json: bool = False) -> int:
+def show_status(
+    connect: list[str],
+    run: str,
+    wait_s: float,
+    as_json: bool = False,
+    security: Security | None = None,
+) -> int:
     """Print the status table (or JSON); exit code 1 when nothing of the run is alive."""
     import json
 
@@ -39,7 +45,7 @@ def show_status(connect: list[str], run: str, wait_s: float, as_json: bool = Fal
     from rich.table import Table
 
     try:
-        alive, stats = collect_status(connect, run, wait_s)
+        alive, stats = collect_status(connect, run, wait_s, security)
     except Exception as err:  # zenoh.ZError: nothing listens at the endpoint (run stopped)
         print(f"status: cannot reach {', '.join(connect)} (is the run still going?): {err}")
         return 1

@@ -1,0 +1,213 @@
+"""Command-line side of access control: `certs make`, `--secrets DIR`, and the router's session.
+
+`--secrets DIR` (on `launch`, every service command, `router` and `status`) is shorthand for
+the `transport.tls` / `transport.auth` settings that point at a folder made by
+`adfq-train certs make`; `launch --secure` makes such a folder inside the run folder.
+`serve_router` runs the Zenoh router of a run: TLS listeners, the password dictionary,
+the run's access-control rules, and the count of what those rules refused, published as
+the router's stats (`stats/router/0`) and logged.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from adfq.certs import CA_CERT, DICTIONARY, ROUTER, default_identities, make_secrets
+
+SecretsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--secrets",
+        help="folder made by `certs make`: TLS (mutual) and passwords from it",
+    ),
+]
+
+certs_app = typer.Typer(help="Make certificates and passwords for TLS and authentication.")
+
+
+def secrets_overrides(folder: Path | None) -> list[str]:
+    """The `--set` overrides that turn on TLS (mTLS) and, where it holds passwords, auth.
+
+    Raises:
+        typer.Exit(2): `folder` has no CA certificate.
+    """
+    if folder is None:
+        return []
+    folder = folder.expanduser().resolve()
+    if not (folder / CA_CERT).is_file():
+        typer.echo(f"--secrets: {folder} has no {CA_CERT} (make one with `certs make`)", err=True)
+        raise typer.Exit(2)
+    out = [
+        "transport.tls.enabled=true",
+        f"transport.tls.ca={json.dumps(str(folder / CA_CERT))}",
+        f"transport.tls.cert={json.dumps(str(folder / '{identity}.pem'))}",
+        f"transport.tls.key={json.dumps(str(folder / '{identity}.key'))}",
+    ]
+    if any(folder.glob("*.password")):
+        out += [
+            "transport.auth.enabled=true",
+            f"transport.auth.password_file={json.dumps(str(folder / '{identity}.password'))}",
+        ]
+        if (folder / DICTIONARY).is_file():
+            out.append(f"transport.auth.dictionary_file={json.dumps(str(folder / DICTIONARY))}")
+    return out
+
+
+@certs_app.command("make")
+def certs_make(
+    out: Annotated[Path, typer.Option("--out", help="empty folder to write into (made 0700)")],
+    actors: Annotated[int, typer.Option("--actors", min=1, help="actor certificates")] = 2,
+    services: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--services",
+            help="identities to make instead of the default set (router, replay, learner, "
+            "evaluator, actor-0.., monitor)",
+        ),
+    ] = None,
+    router_host: Annotated[
+        list[str] | None,
+        typer.Option("--router-host", help="host name or IP other machines reach the router at"),
+    ] = None,
+    passwords: Annotated[
+        bool, typer.Option("--passwords/--no-passwords", help="also make passwords")
+    ] = True,
+) -> None:
+    """Make a CA and a certificate (CN = identity), key and password per service."""
+    names = list(services) if services else default_identities(actors)
+    try:
+        made = make_secrets(out, names, router_hosts=router_host or (), passwords=passwords)
+    except ValueError as err:
+        typer.echo(f"certs make: {err}", err=True)
+        raise typer.Exit(2) from err
+    typer.echo(f"wrote a CA and {len(made.identities)} certificates to {out}:")
+    typer.echo("  " + ", ".join(made.identities))
+    typer.echo(f"use them with --secrets {out}")
+
+
+class Router:
+    """A run's Zenoh router session, secured per `cfg.transport`.
+
+    A secured router declares `alive/router/0` and publishes its stats every second on
+    `stats/router/0`; with access control on they hold the count of what Zenoh refused
+    (`adfq.access.DenialLog`) as `denied` and `denied_by`.
+
+    Raises:
+        ValueError: bad endpoints or missing credential files.
+    """
+
+    def __init__(self, cfg, endpoints: list[str], connect: list[str] | None = None) -> None:
+        from adfq.access import DenialLog, session_security
+        from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
+
+        self.run = cfg.name
+        security = session_security(
+            cfg.transport, cfg.name, cfg.actor.num_actors, ROUTER, router=True
+        )
+        self.secured = security is not None
+        self.denials = DenialLog() if security is not None and security.acl else None
+        if self.denials is not None:
+            self.denials.start()
+        self.session = open_session(
+            "router", endpoints, list(connect or []), False, security=security
+        )
+        self._stop = threading.Event()
+        self._declared: list = []
+        if self.secured:
+            keys = Keys(cfg.name)
+            self._declared = [
+                declare_alive(self.session, keys.alive("router", "0")),
+                declare_publisher(self.session, keys.stats("router", "0"), STATS),
+            ]
+            self._thread = threading.Thread(target=self._publish, name="router-stats", daemon=True)
+            self._thread.start()
+
+    def _publish(self) -> None:
+        from adfq import wire
+
+        while not self._stop.wait(1.0):
+            values: dict = {"secured": self.secured}
+            if self.denials is not None:
+                values.update(denied=self.denials.total, denied_by=self.denials.snapshot())
+            msg = wire.Stats("router", "0", time.time_ns(), values)
+            try:
+                self._declared[1].put(wire.encode(msg, self.run))
+            except Exception:  # the session closing under the thread ends it
+                return
+
+    def close(self) -> None:
+        """Stop publishing, undeclare and close the session (idempotent)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._declared:
+            self._thread.join(timeout=5)
+        for declared in reversed(self._declared):
+            declared.undeclare()
+        self.session.close()
+
+
+def credential_problems(cfg) -> list[str]:
+    """One line per identity of the run whose credential files are missing (launch preflight)."""
+    from adfq.access import session_security
+    from adfq.certs import identity
+
+    who = [ROUTER, "replay", "learner", "evaluator"]
+    who += [identity("actor", i) for i in range(cfg.actor.num_actors)]
+    found = []
+    for name in who:
+        try:
+            session_security(cfg.transport, cfg.name, cfg.actor.num_actors, name)
+        except ValueError as err:
+            found.append(f"{name}: {err}")
+    return found
+
+
+def monitor_security(secrets: Path | None, run_dir: Path | None):
+    """`status`'s credentials: from `--secrets`, else from the run folder's config (or None)."""
+    from adfq.access import session_security
+    from adfq.certs import MONITOR
+    from adfq.config import load_config
+
+    saved = run_dir / "config.toml" if run_dir is not None else None
+    if secrets is not None:
+        cfg = load_config(None, secrets_overrides(secrets))
+    elif saved is not None and saved.is_file():
+        cfg = load_config(saved)
+    else:
+        return None
+    try:
+        return session_security(cfg.transport, cfg.name, 1, MONITOR)
+    except ValueError as err:
+        typer.echo(f"status: {err}", err=True)
+        raise typer.Exit(2) from err
+
+
+def make_run_secrets(run_dir: Path, num_actors: int) -> Path:
+    """`launch --secure`: a CA, certificates and passwords in `<run>/secrets` (0700)."""
+    folder = run_dir / "secrets"
+    if not (folder / CA_CERT).exists():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        make_secrets(folder, default_identities(num_actors))
+    return folder
+
+
+def serve_router(cfg, endpoints: list[str], connect: list[str], stop: threading.Event) -> None:
+    """`adfq-train router`: run the run's router until `stop` is set.
+
+    Raises:
+        ValueError: bad endpoints or missing credential files.
+    """
+    router = Router(cfg, endpoints, connect)
+    note = " (TLS/auth and access control on)" if router.secured else ""
+    typer.echo(f"router listening on {', '.join(endpoints)}{note}", err=True)
+    try:
+        stop.wait()
+    finally:
+        router.close()
