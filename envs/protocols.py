@@ -221,27 +221,15 @@ def _cartpole(ctx: EvalContext) -> Result:
     return return_episodes(ctx, THESIS_EPS, ctx.episodes or ctx.cfg.evaluator.episodes)
 
 
-def _optimal_path_length(model: Any) -> int:
-    """Steps of the optimal policy of a deterministic ``TabularModel`` from its start to a
-    terminal state (or back to the start in a domain without terminals)."""
-    from adfq.tabular.planning import policy_iteration
-
-    q = policy_iteration(model.transition, model.expected_reward, model.gamma, model.terminal)
-    s, length = model.initial_state, 0
-    while True:
-        nxt, _, term = model.sample(np.array([s]), np.array([int(q[s].argmax())]), np.zeros(1))
-        length, s = length + 1, int(nxt[0])
-        if bool(term[0]) or s == model.initial_state or length > model.num_states:
-            return length
+TABULAR_BOUNDS = {"adfq/Loop-v0": 8, "adfq/Maze-v0": 42}
+"""Step bound of a tabular evaluation episode, ceil(1.5 x the optimal path length) of the
+deterministic domain (Loop 5 steps, Maze 28; ``reproduce tabular``'s ``make_domain``
+derives them by policy iteration, which takes seconds)."""
 
 
 def _tabular(ctx: EvalContext) -> Result:
     """Fig 4.8: semi-greedy (epsilon 0.05) episodes of at most 1.5 x the optimal path."""
-    probe = ctx.env(slip=0.0)
-    try:
-        bound = math.ceil(1.5 * _optimal_path_length(probe.unwrapped.model))
-    finally:
-        probe.close()
+    bound = TABULAR_BOUNDS[ctx.cfg.env.id]
     episodes = ctx.episodes or ctx.cfg.evaluator.episodes
     return {**return_episodes(ctx, THESIS_EPS, episodes, max_steps=bound), "bound": bound}
 
