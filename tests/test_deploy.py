@@ -32,22 +32,60 @@ def _cli_accepts(argv: list[str]) -> subprocess.CompletedProcess:
     )
 
 
-def _compose() -> dict:
-    return yaml.safe_load((DEPLOY / "compose.yaml").read_text())
+def _compose(name: str = "compose.yaml") -> dict:
+    return yaml.safe_load((DEPLOY / name).read_text())
+
+
+def _mounts(service: dict) -> list[str]:
+    """The container paths of a service's volumes (`src:/path[:ro]`, src may hold ':')."""
+    return [p for v in service.get("volumes", []) for p in v.split(":") if p.startswith("/")]
+
+
+def _flag(argv: list[str], flag: str) -> str:
+    return argv[argv.index(flag) + 1]
 
 
 def test_compose_services_run_valid_commands_against_the_router():
     compose = _compose()
     services = compose["services"]
     assert {"router", "replay", "learner", "evaluator", "actor"} <= set(services)
-    router_port = services["router"]["command"][-1].rsplit(":", 1)[1]
+    router_port = _flag(services["router"]["command"], "--listen").rsplit(":", 1)[1]
     for name, service in services.items():
         argv = service["command"]
         done = _cli_accepts(argv)
         assert done.returncode == 0, f"{name}: {done.stderr}"
+        assert _flag(argv, "--secrets") == "/secrets", name
+        assert "/secrets" in _mounts(service), name
         if name != "router":
-            assert argv[argv.index("--connect") + 1] == f"tcp/router:{router_port}"
-            assert "/runs" in [v.split(":")[1] for v in service["volumes"]]
+            assert _flag(argv, "--connect") == f"tls/router:{router_port}"
+            assert _flag(argv, "--mode") == "client"
+            assert "/runs" in _mounts(service)
+
+
+def test_compose_publishes_ports_only_of_tls_listeners():
+    for name in ("compose.yaml", "compose.actors.yaml"):
+        for service, spec in _compose(name)["services"].items():
+            argv = spec["command"]
+            if spec.get("ports"):
+                assert "--secrets" in argv, f"{name} {service} publishes a port without TLS"
+                assert _flag(argv, "--listen").startswith("tls/"), f"{name} {service}"
+            assert "--listen" not in argv or _flag(argv, "--listen").startswith("tls/")
+
+
+def test_second_machine_compose_runs_only_tls_actors():
+    services = _compose("compose.actors.yaml")["services"]
+    assert services and all(name.startswith("actor-") for name in services)
+    for name, spec in services.items():
+        argv = [
+            a.replace("${ADFQ_ROUTER:?set ADFQ_ROUTER=tls/<machine A>:7447}", "tls/192.0.2.10:7447")
+            for a in spec["command"]
+        ]
+        if name == "actor-1":  # the others differ only in --actor-id
+            done = _cli_accepts(argv)
+            assert done.returncode == 0, f"{name}: {done.stderr}"
+        assert _flag(argv, "--actor-id") == name.split("-")[1]
+        assert _flag(argv, "--connect").startswith("tls/") and "--secrets" in argv
+        assert not spec.get("ports")
 
 
 def test_dockerfile_copies_what_exists():
@@ -90,9 +128,31 @@ def test_systemd_unit_runs_a_valid_command(unit):
     assert done.returncode == 0, done.stderr
 
 
-def test_router_unit_command_serves_and_stops_on_sigterm():
+def test_systemd_units_use_tls_endpoints_and_secrets():
+    env = _env()
+    assert env["ADFQ_ROUTER"].startswith("tls/") and env["ADFQ_ROUTER_LISTEN"].startswith("tls/")
+    for unit in _units():
+        assert "--secrets" in _exec_start(unit, env), unit.name
+
+
+def test_router_unit_command_serves_and_stops_on_sigterm(tmp_path):
     port = free_port()
-    env = {**_env(), "ADFQ_ROUTER_LISTEN": f"tcp/127.0.0.1:{port}"}
+    secrets = tmp_path / "secrets"
+    made = subprocess.run(
+        [sys.executable, "-m", "services.cli", "certs", "make", "--out", str(secrets)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert made.returncode == 0, made.stderr
+    run_config = tmp_path / "run.toml"
+    run_config.write_text('name = "deploytest"\n')
+    env = {
+        **_env(),
+        "ADFQ_ROUTER_LISTEN": f"tls/127.0.0.1:{port}",
+        "ADFQ_SECRETS": str(secrets),
+        "ADFQ_RUN_CONFIG": str(run_config),
+    }
     argv = _exec_start(DEPLOY / "systemd" / "adfq-router.service", env)
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", *argv[1:]], stderr=subprocess.PIPE
