@@ -1,5 +1,6 @@
 """Two hosts in network namespaces joined by a veth pair: replay + learner + router on one,
-an actor on the other. Transitions must cross to replay and weights must reach the actor."""
+an actor on the other, over mutual TLS with passwords and the run's access rules (certificates
+from `certs make`). Transitions must cross to replay and weights must reach the actor."""
 
 from __future__ import annotations
 
@@ -59,13 +60,23 @@ def _in(ns: str, argv: list[str], log) -> subprocess.Popen:
 
 def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
     a, b = two_hosts
-    router_ep = f"tcp/{HOST_A}:7447"
+    router_ep = f"tls/{HOST_A}:7447"
     run = "twohost"
-    common = ["--set", f"name={run}", *FAST, "--mode", "client", "--connect", router_ep]
+    secrets = tmp_path / "secrets"
+    made = subprocess.run(
+        cli("certs", "make", "--out", str(secrets), "--actors", "1", "--router-host", HOST_A),
+        capture_output=True,
+        timeout=60,
+    )
+    assert made.returncode == 0, made.stderr
+    secure = ["--secrets", str(secrets)]
+    common = ["--set", f"name={run}", *FAST, "--mode", "client", "--connect", router_ep, *secure]
     host_a_dir, host_b_dir = tmp_path / "host-a", tmp_path / "host-b"
     procs = []
     with open(tmp_path / "services.log", "wb") as log:
-        procs.append(_in(a, cli("router", "--listen", router_ep), log))
+        procs.append(
+            _in(a, cli("router", "--listen", router_ep, "--set", f"name={run}", *secure), log)
+        )
         procs.append(_in(a, cli("replay", "--run-dir", str(host_a_dir), *common), log))
         procs.append(_in(a, cli("learner", "--run-dir", str(host_a_dir), *common), log))
         procs.append(
@@ -80,7 +91,17 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
                     "netns",
                     "exec",
                     b,
-                    *cli("status", "--connect", router_ep, "--run", run, "--wait", "1.5", "--json"),
+                    *cli(
+                        "status",
+                        "--connect",
+                        router_ep,
+                        "--run",
+                        run,
+                        "--wait",
+                        "1.5",
+                        "--json",
+                        *secure,
+                    ),
                 ],
                 capture_output=True,
                 text=True,
@@ -101,6 +122,7 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
         assert {"replay/0", "learner/0", "actor/0"} <= set(s["alive"])
         assert s["stats"]["replay/0"]["actors"]["0"]["transitions"] >= 500
         assert s["stats"]["replay/0"]["gaps"] == 0
+        assert s["stats"]["router/0"]["secured"] and s["stats"]["router/0"]["denied"] == 0
     finally:
         for proc in reversed(procs):
             proc.send_signal(signal.SIGTERM)
