@@ -27,6 +27,7 @@ config_app = typer.Typer(help="Show and check run configurations.")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(record_app, name="record")
 app.add_typer(config_app, name="config")
+app.add_typer(importlib.import_module("services.standup_commands").standup_app, name="standup")
 app.add_typer(certs_app, name="certs")
 
 _REPRODUCE_COMMANDS: dict[str, str] = {
@@ -34,6 +35,7 @@ _REPRODUCE_COMMANDS: dict[str, str] = {
     "cartpole": "services.reproduce.cartpole",
     "atari": "services.reproduce.atari",
     "tracking": "services.reproduce.tracking",
+    "standup": "services.reproduce.standup",
 }
 DEFAULT_PRESET = "attn"
 """The main job: Deep ADFQ with Thompson sampling on ATTN-v0, chapter-7 configuration."""

@@ -93,6 +93,8 @@ class StandupPoseEnv(gymnasium.Env):
         render_mode: None or "rgb_array" (pybullet's TinyRenderer, headless).
         config: simulation and episode settings; defaults to ``StandupConfig()``.
         poses: the action table; defaults to ``poses.REPRESENTATIVE_POSES``.
+        **overrides: ``StandupConfig`` fields replaced on top of ``config`` (numbers, so a run
+            config's ``env.kwargs`` can set them, e.g. ``settle_time=0.5``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
@@ -102,12 +104,18 @@ class StandupPoseEnv(gymnasium.Env):
         render_mode: str | None = None,
         config: StandupConfig | None = None,
         poses: tuple[KeyPose, ...] = REPRESENTATIVE_POSES,
+        **overrides: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: must be None or 'rgb_array' (got {render_mode!r})")
         self.render_mode = render_mode
-        self.config = config or StandupConfig()
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(StandupConfig)})
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a StandupConfig field")
+        self.config = with_overrides(config, **overrides)
         self.poses = poses
+        self.on_tick: Any = None
+        """Called with no arguments after every control tick of an action (e.g. to film it)."""
         if not any(k is STAND for k in poses):
             raise ValueError("poses: the action table must contain poses.STAND")
         high = np.concatenate(
@@ -205,6 +213,8 @@ class StandupPoseEnv(gymnasium.Env):
             omega_next = np.array(self.sim.p.getBaseVelocity(self.sim.robot)[1])
             xi1 += float(np.linalg.norm(omega_next - omega)) / tick
             omega = omega_next
+            if self.on_tick is not None:
+                self.on_tick()
         return xi1
 
     def is_standing(self) -> bool:
@@ -239,8 +249,9 @@ class StandupEnv(StandupPoseEnv):
         render_mode: str | None = None,
         config: StandupConfig | None = None,
         poses: tuple[KeyPose, ...] = REPRESENTATIVE_POSES,
+        **overrides: Any,
     ) -> None:
-        super().__init__(render_mode=render_mode, config=config, poses=poses)
+        super().__init__(render_mode=render_mode, config=config, poses=poses, **overrides)
         self.pose_observation_space = self.observation_space
         self.observation_space = spaces.Discrete(len(poses))
         self.centroids = np.array([np.concatenate([k.q, [k.roll, k.pitch]]) for k in poses])

@@ -181,7 +181,7 @@ class QLearner:
         hit = np.flatnonzero(cols == action)
         if hit.size == 0:
             raise ValueError(
-                f"action: {action} is not in this learner's {self.view.n_cols} actions"
+                f"action: {action} is not among this learner's {self.view.n_cols} actions"
             )
         return row, int(hit[0]), dist
 
