@@ -9,7 +9,9 @@ control. Flow control: at most `actor.max_in_flight` of them may wait for replay
 acknowledgement on `replay/acks/<actor>` (`services.actor.outbox`); at the limit the actor
 stops stepping until replay takes one, so the replay's rate limiter paces the actors and
 nothing is dropped. Unacknowledged batches are resent after `actor.resend_after_s` of
-silence. Episode returns go to the actor's stats and its MCAP recording. Crash-only: killing
+silence. A weights version above the learner's reservation (`adfq.versions`) is refused and
+counted (`future_versions_refused`): no learner of this run published it. Episode returns go
+to the actor's stats and its MCAP recording. Crash-only: killing
 it loses at most the transitions not yet acknowledged, which replay sees as a sequence gap.
 """
 
@@ -20,6 +22,7 @@ from pathlib import Path
 
 from adfq import wire
 from adfq.transport import TRANSITIONS, WEIGHTS, QueryError, declare_publisher, get_one, subscribe
+from adfq.versions import VersionCeiling
 from services.actor.core import ActorCore
 from services.actor.outbox import Outbox
 from services.runtime import Endpoints, ServiceShell, run_service
@@ -49,6 +52,7 @@ class ActorService:
         self.outbox = Outbox(
             str(self.core.incarnation), actor_cfg.max_in_flight, actor_cfg.resend_after_s
         )
+        self.ceiling = VersionCeiling(shell.run_dir)
         self.swaps = 0
         self.sent_batches = 0
         self.waited_s = 0.0
@@ -56,6 +60,13 @@ class ActorService:
     def _adopt(self, data: bytes) -> None:
         msg = self.shell.decode(data, wire.Weights, "weights")
         if msg is None:
+            return
+        if not self.ceiling.allows(msg.version):
+            self.shell.log.warning(
+                "refused weights version %d: above the learner's reservation %d",
+                msg.version,
+                self.ceiling.ceiling,
+            )
             return
         try:
             if self.core.set_weights(msg.state_dict, msg.version):
@@ -134,6 +145,7 @@ class ActorService:
             {
                 **self.core.stats(),
                 "swaps": self.swaps,
+                "future_versions_refused": self.ceiling.refused,
                 "sent_batches": self.sent_batches,
                 "in_flight": len(self.outbox),
                 "acked_seq": self.outbox.acked_seq,

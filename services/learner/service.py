@@ -17,8 +17,6 @@ weights.
 from __future__ import annotations
 
 import itertools
-import json
-import os
 import queue
 import threading
 import time
@@ -29,42 +27,14 @@ import torch
 from adfq import wire
 from adfq.atomic import load_latest, previous_path
 from adfq.transport import CONTROL, WEIGHTS, QueryError, declare_publisher, get_one, serve
+from adfq.versions import high_water_path, reserve_versions, reserved_versions
 from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
 CHECKPOINT_NAME = "learner.safetensors"
-HIGH_WATER_NAME = "versions-reserved.json"
-VERSION_BLOCK = 10_000
-"""Versions reserved at a time in the high-water file."""
-
-
 def checkpoint_path(run_dir: Path) -> Path:
     """Where a run's learner checkpoint lives."""
     return run_dir / "checkpoints" / CHECKPOINT_NAME
-
-
-def reserve_versions(path: Path, above: int) -> int:
-    """Record that versions up to ``above + VERSION_BLOCK`` may be published; returns it.
-
-    Written atomically and fsynced before any version of the block goes out.
-    """
-    reserved = above + VERSION_BLOCK
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump({"reserved": reserved}, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return reserved
-
-
-def reserved_versions(path: Path) -> int:
-    """The last reservation (0 when there is none or the file is unreadable)."""
-    try:
-        return int(json.loads(path.read_text())["reserved"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
 
 
 def env_spaces(cfg):
@@ -151,7 +121,7 @@ class LearnerService:
             shell.log.info(
                 "resumed at step %d, version %d from %s", self.core.step, self.core.version, used
             )
-        self.high_water_file = self.checkpoint_file.with_name(HIGH_WATER_NAME)
+        self.high_water_file = high_water_path(shell.run_dir)
         published = reserved_versions(self.high_water_file)
         if published > self.core.version:
             shell.log.info("versions continue above %d (reserved before a restart)", published)

@@ -11,8 +11,9 @@ prioritised replay [111], alpha / beta, importance weights). On top of it:
   items were inserted; ``can_sample(n)`` / ``can_insert(n)`` say whether an action keeps it so
   (the service delays the learner or the actors accordingly; ``spi = 0`` only enforces ``m``);
 * per-actor sequence accounting: ``add(batch, actor_id, incarnation, seq)`` counts gaps
-  (missing sequence numbers, i.e. lost messages), duplicates (a sequence number already seen in
-  the same incarnation; dropped) and restarts (a new incarnation of an actor);
+  (missing sequence numbers, i.e. lost messages; an incarnation numbers its messages from 0,
+  so a first message numbered k counts k lost before it), duplicates (a sequence number
+  already seen in the same incarnation; dropped) and restarts (a new incarnation of an actor);
 * snapshots that hold the buffer only for a copy: ``snapshot_state()`` clones the filled part
   of the storage (and priorities, writer cursor, counters) and ``write_snapshot`` writes that
   copy to disk (safetensors + JSON metadata, atomic rename), so a service can sample and insert
@@ -117,6 +118,7 @@ class ReplayCore:
         self.priority_updates = 0
         self.snapshots_written = 0
         self.restored_from: str | None = None
+        self.restored_meta: dict[str, Any] = {}
 
     def __len__(self) -> int:
         return len(self._buffer)
@@ -205,14 +207,25 @@ class ReplayCore:
         self.inserted += n
         return True
 
+    def already_has(self, actor_id: str | int, incarnation: str | int, seq: int) -> bool:
+        """Whether message `seq` of this actor incarnation was inserted already (a resend)."""
+        track = self._actors.get(str(actor_id))
+        return track is not None and track.incarnation == str(incarnation) and seq <= track.last_seq
+
+    def count_duplicate(self, actor_id: str | int) -> None:
+        """Count a resent message the caller dropped before `add` (see `already_has`)."""
+        track = self._actors.get(str(actor_id))
+        if track is not None:
+            track.duplicates += 1
+
     def _track(self, actor: str, incarnation: str, seq: int, n: int) -> bool:
         track = self._actors.get(actor)
         if track is None:
-            track = self._actors[actor] = _ActorTrack(incarnation, seq - 1)
+            track = self._actors[actor] = _ActorTrack(incarnation, -1)
         elif incarnation != track.incarnation:
             track.restarts += 1
             track.incarnation = incarnation
-            track.last_seq = seq - 1
+            track.last_seq = -1
         if seq <= track.last_seq:
             track.duplicates += 1
             return False
@@ -383,6 +396,7 @@ class ReplayCore:
         self.priority_updates = int(counters["priority_updates"])
         self._actors = {a: _ActorTrack(**t) for a, t in meta["actors"].items()}
         self.restored_from = str(path)
+        self.restored_meta = meta
 
     # ---- stats --------------------------------------------------------------------------------
 

@@ -13,9 +13,14 @@ the actors wait instead of their batches being dropped. Held batches queue here 
 `ACK_HEARTBEAT_S` the latest acks are repeated, so an actor tells a replay that holds its
 batches from one that is gone (it resends after `actor.resend_after_s` of silence).
 
-Snapshots are copied in the loop and written by a background thread, so
-sampling pauses only for the copy; the latest snapshot is restored on start and a final
-one is written on SIGTERM.
+Nothing acknowledged is lost when replay dies: each inserted batch is appended to the
+append log (`services.replay.log`) before its ack goes out, and a restart loads the latest
+snapshot and re-inserts the log's batches since it (the budget and the per-actor sequence
+accounting continue where they were; what was not acknowledged the actors resend). Snapshots
+are copied in the loop and written by a background thread, so sampling pauses only for the
+copy (`snapshot_stall_ms` in the stats); each starts a new log segment, and the segments the
+previous snapshot covers are deleted once a newer one is durable. A final snapshot is written
+on SIGTERM.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from adfq import wire
 from adfq.atomic import load_latest, previous_path
 from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
+from services.replay.log import ReplayLog, read_segments
 from services.runtime import Endpoints, ServiceShell, run_service
 
 SNAPSHOT_NAME = "replay.safetensors"
@@ -45,6 +51,11 @@ def snapshot_path(run_dir: Path) -> Path:
     return run_dir / "replay" / SNAPSHOT_NAME
 
 
+def log_folder(run_dir: Path) -> Path:
+    """Where a run's replay append log lives."""
+    return run_dir / "replay" / "log"
+
+
 class ReplayService:
     """The replay loop. `run()` returns when the shell's stop event is set."""
 
@@ -56,12 +67,17 @@ class ReplayService:
         if self.snapshot_file.exists() or previous_path(self.snapshot_file).exists():
             _, used = load_latest(self.snapshot_file, self.core.restore, shell.log)
             shell.log.info("restored %d transitions from %s", len(self.core), used)
+        self._covered_segment = int(self.core.restored_meta.get("log_segment", 0))
+        self.replayed_from_log = self._replay_log(log_folder(shell.run_dir))
+        self.log = ReplayLog(log_folder(shell.run_dir), cfg.replay.log_fsync_every_s)
+        self.snapshot_stall_ms = 0.0
         keys = shell.keys
         self.transitions = shell.own(subscribe(shell.session, keys.transitions_all, capacity=256))
         self.priorities = shell.own(subscribe(shell.session, keys.replay_priorities, capacity=256))
         self.queries = shell.own(queryable(shell.session, keys.replay_sample, capacity=16))
-        self._pending: deque[wire.TransitionBatch] = deque()
+        self._pending: deque[tuple[wire.TransitionBatch, bytes]] = deque()
         self._held: Counter[str] = Counter()
+        self._pending_ids: set[tuple[str, str, int]] = set()
         self._hold_limit = HOLD_FACTOR * cfg.actor.max_in_flight
         self.budget = cfg.learner.total_steps
         self.dropped_over_window = 0
@@ -72,6 +88,29 @@ class ReplayService:
         self._writer: threading.Thread | None = None
         self._last_snapshot = time.monotonic()
         self._rates = _Rates()
+
+    def _replay_log(self, folder: Path) -> int:
+        """Re-insert the logged batches the restored snapshot does not hold; returns how many."""
+        replayed = 0
+        for payload in read_segments(folder, self._covered_segment):
+            batch = self.shell.decode(payload, wire.TransitionBatch, "replay log")
+            if batch is None:
+                continue
+            try:
+                added = self.core.add(
+                    batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq
+                )
+            except ValueError as err:
+                self.shell.log.warning("replay log: batch skipped: %s", err)
+                continue
+            replayed += int(added)
+        if replayed:
+            self.shell.log.info(
+                "re-inserted %d batches from the append log (%d transitions now)",
+                replayed,
+                len(self.core),
+            )
+        return replayed
 
     def run(self) -> None:
         """Serve until stopped, then write a final snapshot."""
@@ -86,6 +125,7 @@ class ReplayService:
             if not busy:
                 time.sleep(0.001)
         self._snapshot(background=False)
+        self.log.close()
         self._publish_stats()
 
     def _publish_stats(self) -> None:
@@ -94,6 +134,9 @@ class ReplayService:
             "budget": self.budget,
             "pending_batches": len(self._pending),
             "dropped_over_window": self.dropped_over_window,
+            "replayed_from_log": self.replayed_from_log,
+            "log_bytes": self.log.bytes_written,
+            "snapshot_stall_ms": round(self.snapshot_stall_ms, 1),
         }
         self.shell.publish_stats({**stats, **self._rates.update(stats), **held})
 
@@ -116,20 +159,34 @@ class ReplayService:
             )
             if batch is None:
                 continue
+            message_id = (batch.actor_id, batch.incarnation, batch.seq)
+            if message_id in self._pending_ids:
+                self.core.count_duplicate(batch.actor_id)  # a resend of a held message
+                continue
+            if self.core.already_has(*message_id):
+                self.core.count_duplicate(batch.actor_id)  # a resend of a logged message
+                self._taken(batch)
+                continue
             if self._held[batch.actor_id] >= self._hold_limit:
                 self.dropped_over_window += 1
                 continue
             self._held[batch.actor_id] += 1
-            self._pending.append(batch)
+            self._pending_ids.add(message_id)
+            self._pending.append((batch, sample.payload.to_bytes()))
         while self._pending and self.core.inserted < self.budget and self.core.can_insert(1):
-            batch = self._pending.popleft()
+            batch, payload = self._pending.popleft()
             self._held[batch.actor_id] -= 1
+            self._pending_ids.discard((batch.actor_id, batch.incarnation, batch.seq))
             try:
-                self.core.add(batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq)
+                added = self.core.add(
+                    batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq
+                )
             except ValueError as err:
                 self.shell.rejects.reject(wire.WireError(wire.Problem.SHAPE, str(err)))
             else:
-                self.shell.recorder.transitions(batch)
+                if added:
+                    self.log.append(payload)
+                    self.shell.recorder.transitions(batch)
             self._taken(batch)
         return count
 
@@ -206,15 +263,28 @@ class ReplayService:
         return count
 
     def _snapshot(self, background: bool) -> None:
-        """Copy the replay now; write the copy in a thread (or here, when stopping)."""
+        """Copy the replay now; write the copy in a thread (or here, when stopping).
+
+        The copy starts a new log segment: the snapshot holds everything logged before it.
+        Once it is durable, the segments the previous snapshot (now the fallback) covers are
+        no longer needed, since both snapshots hold them.
+        """
         if self._writer is not None:
             self._writer.join()
-        self._last_snapshot = time.monotonic()
+        start = time.monotonic()
+        self._last_snapshot = start
         state = self.core.snapshot_state()
+        state.meta["log_segment"] = self.log.rotate()
+        self.snapshot_stall_ms = (time.monotonic() - start) * 1e3
+        fallback_segment, self._covered_segment = (
+            self._covered_segment,
+            state.meta["log_segment"],
+        )
 
         def write() -> None:
             ReplayCore.write_snapshot(state, self.snapshot_file)
             self.core.snapshots_written += 1
+            self.log.drop_before(fallback_segment)
 
         if background:
             self._writer = threading.Thread(target=write, name="replay-snapshot", daemon=True)

@@ -11,7 +11,7 @@ import pytest
 
 from adfq import wire
 from adfq.recording import read_messages, recording_files
-from services.learner.service import VERSION_BLOCK
+from adfq.versions import VERSION_BLOCK
 from services.status import collect_status
 
 from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for

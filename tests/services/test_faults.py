@@ -1,0 +1,119 @@
+"""Fault probes on a real `launch`: what a `kill -9` or a forged message costs, in numbers.
+
+Each probe prints its figure (transitions lost, versions adopted) so the CI log states what a
+fault loses today.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+import torch
+
+from adfq import wire
+from adfq.transport import WEIGHTS, Keys, declare_publisher, get_one, open_session
+from services.status import collect_status
+
+from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
+
+pytestmark = pytest.mark.slow
+
+BUDGET = 2500
+
+
+def _stats(state, role_id):
+    _, stats = collect_status([state["endpoint"]], state["run"], 1.5)
+    return stats.get(role_id)
+
+
+def _forge_future_weights(state) -> int:
+    """Publish all-zero weights with version 10^9 on the run's key; returns that version."""
+    session = open_session("peer", [], [state["endpoint"]])
+    try:
+        keys = Keys(state["run"])
+        latest = wait_for(
+            lambda: get_one(session, keys.weights, timeout=2.0), 30, "the learner's weights"
+        )
+        real = wire.decode(latest, wire.Weights, state["run"])
+        zeros = {k: torch.zeros_like(v) for k, v in real.state_dict.items()}
+        forged = wire.Weights(10**9, real.learner_step, zeros)
+        publisher = declare_publisher(session, keys.weights, WEIGHTS)
+        for _ in range(5):
+            publisher.put(wire.encode(forged, state["run"]))
+        publisher.undeclare()
+        return forged.version
+    finally:
+        session.close()
+
+
+def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path):
+    """Replay killed before its first snapshot comes back with everything it acknowledged
+    (append log), the budget goes on where it was, no sequence gap; forged weights from the
+    future are refused by every actor."""
+    run_dir = tmp_path / "run"
+    run_dir.parent.mkdir(exist_ok=True)
+    proc = start_launch(
+        run_dir,
+        "--actors",
+        "2",
+        "--preset",
+        "cartpole",
+        "--steps",
+        str(BUDGET),
+        *FAST,
+        "--set",
+        "replay.snapshot_every_s=3000",
+    )
+    try:
+        state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
+        wait_for(
+            lambda: ((_stats(state, "actor/0") or {}).get("version") or 0) > 5,
+            120,
+            "the actors to adopt weights",
+        )
+        forged = _forge_future_weights(state)
+        refused = wait_for(
+            lambda: all(
+                ((_stats(state, f"actor/{i}") or {}).get("future_versions_refused") or 0) >= 1
+                for i in (0, 1)
+            ),
+            30,
+            "both actors to refuse the forged version",
+        )
+        assert refused
+        for i in (0, 1):
+            assert _stats(state, f"actor/{i}")["version"] < forged
+
+        before = wait_for(
+            lambda: (s := _stats(state, "replay/0")) and s["inserted"] >= 1000 and s,
+            120,
+            "replay to hold 1000 transitions",
+        )
+        assert before["snapshots_written"] == 0
+        os.kill(state["services"]["replay/0"]["pid"], signal.SIGKILL)
+        restarted = wait_for(
+            lambda: (s := launch_state(run_dir)) and s["services"]["replay/0"]["restarts"] >= 1,
+            40,
+            "the replay restart",
+        )
+        assert restarted
+        after = wait_for(lambda: _stats(state, "replay/0"), 60, "the restarted replay")
+        assert after["restored_from"] is None and after["replayed_from_log"] > 0
+        assert after["size"] >= before["size"]
+        assert proc.wait(timeout=300) == 0
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=120)
+    final = stats_records(run_dir, "replay")[-1]
+    lost = BUDGET - final["inserted"]
+    print(
+        f"\nkill -9 replay at {before['inserted']} of {BUDGET} transitions (no snapshot yet): "
+        f"{after['replayed_from_log']} batches re-inserted from the log; at the end inserted "
+        f"{final['inserted']}, lost {lost}, gaps {final['gaps']}, duplicates "
+        f"{final['duplicates']}; forged version {forged} refused by both actors"
+    )
+    assert final["inserted"] == BUDGET and final["gaps"] == 0
+    assert final["dropped_over_window"] == 0
