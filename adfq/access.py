@@ -257,8 +257,13 @@ class DenialLog:
         os.dup2(write_fd, 1)
         os.close(write_fd)
         sys.stdout = os.fdopen(saved, "w", buffering=1)
-        os.environ["RUST_LOG"] = f"error,{ACL_TARGET}=trace"
+        before = os.environ.get("RUST_LOG")
+        os.environ["RUST_LOG"] = f"{before or 'error'},{ACL_TARGET}=trace"
         zenoh.try_init_log_from_env()
+        if before is None:  # children (services) must not inherit the trace setting
+            del os.environ["RUST_LOG"]
+        else:
+            os.environ["RUST_LOG"] = before
         self._thread = threading.Thread(
             target=self._pump, args=(read_fd,), name="acl-log", daemon=True
         )

@@ -231,3 +231,19 @@ def test_service_commands_refuse_to_listen_in_a_secured_run(secrets, tmp_path):
     done = _cli("replay", "--run-dir", str(tmp_path / "run"), "--secrets", str(secrets))
     assert done.returncode == 2 and "--mode client" in done.stderr
     assert secrets_overrides(None) == []
+
+
+def test_launch_wiring_of_a_secured_run(secrets, tmp_path):
+    from services.access_cli import credential_problems
+    from services.launch import service_argv
+
+    argv = service_argv("actor", "1", tmp_path, "tls/127.0.0.1:7447", secured=True)
+    assert argv[argv.index("--mode") + 1] == "client" and "--listen" not in argv
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    for name in ("ca.pem", "router.pem", "router.key", "replay.pem", "replay.key"):
+        (partial / name).write_bytes((secrets / name).read_bytes())
+    cfg = load_config(None, ["actor.num_actors=1", *secrets_overrides(partial)])
+    found = credential_problems(cfg)
+    assert {line.split(":")[0] for line in found} == {"learner", "evaluator", "actor-0"}
+    assert all("no file" in line for line in found)
