@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 import threading
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,12 +42,17 @@ def _snapshot(monitor: Monitor, run: str | None) -> dict[str, Any]:
     return {**body, "runs": monitor.names(), "server_ns": time.time_ns()}
 
 
-async def _stream(request: Request, monitor: Monitor) -> AsyncIterator[str]:
-    """The event stream of one page: a snapshot, then updates as the run's model changes."""
+async def _stream(
+    request: Request, monitor: Monitor, stopping: Callable[[], bool]
+) -> AsyncIterator[str]:
+    """The event stream of one page: a snapshot, then updates as the run's model changes.
+
+    Ends when `stopping()` turns true, so the server can shut down without cutting streams.
+    """
     asked = request.query_params.get("run") or None
     run = asked or monitor.default_run()
     seq, version, runs_seen, last_sent = -1, -1, [], time.monotonic()
-    while True:
+    while not stopping():
         if run is None:
             run = monitor.default_run()
         event = None
@@ -85,15 +91,18 @@ async def _stream(request: Request, monitor: Monitor) -> AsyncIterator[str]:
         await asyncio.sleep(PUSH_EVERY_S)
 
 
-def create_app(monitor: Monitor) -> Starlette:
-    """The web app over `monitor`: `/`, `/events`, `/api/state`, `/api/runs`, `/static/*`."""
+def create_app(monitor: Monitor, stopping: Callable[[], bool] = lambda: False) -> Starlette:
+    """The web app over `monitor`: `/`, `/events`, `/api/state`, `/api/runs`, `/static/*`.
+
+    `stopping()` true ends the open event streams (the server is shutting down).
+    """
 
     async def index(_request: Request) -> Response:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
     async def events(request: Request) -> Response:
         return StreamingResponse(
-            _stream(request, monitor),
+            _stream(request, monitor, stopping),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"},
         )
@@ -128,7 +137,12 @@ class Dashboard:
 
         self.monitor, self.feed = open_monitor(target)
         config = uvicorn.Config(
-            create_app(self.monitor), host=host, port=port, log_level="warning", lifespan="off"
+            create_app(self.monitor, lambda: self.server.should_exit),
+            host=host,
+            port=port,
+            log_level="warning",
+            lifespan="off",
+            timeout_graceful_shutdown=2,
         )
         self.server = uvicorn.Server(config)
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
@@ -185,7 +199,7 @@ def dashboard_command(
         _check_port(host, port)
         dashboard = Dashboard(resolve_target(connect, run, run_dir), host, port)
     except TargetError as err:
-        print(f"dashboard: {err}")
+        print(f"dashboard: {err}", file=sys.stderr)
         return 2
     print(f"dashboard at {dashboard.url}", flush=True)
     dashboard.run()

@@ -24,10 +24,19 @@ from typing import Any, NamedTuple
 
 RESTART_MATCH_NS = 60 * 10**9
 """A token's return and an uptime reset within this long are one restart, not two."""
-EVAL_X_KEYS = ("env_steps", "env_step")
+EVAL_X_KEYS = ("env_steps", "step")
 """Keys of an evaluation result that give its environment step (first found wins)."""
-EVAL_SKIP = {"version", "step", "learner_step", "time_ns", "evaluations", *EVAL_X_KEYS}
-"""Evaluation keys that are bookkeeping, not a metric."""
+EVAL_SKIP = {
+    "version",
+    "learner_step",
+    "time_ns",
+    "evaluations",
+    "episodes",
+    "eps",
+    "cpu_s",
+    *EVAL_X_KEYS,
+}
+"""Evaluation keys that are bookkeeping (where, with what, at what cost), not a metric."""
 
 
 @dataclass(frozen=True)
@@ -135,7 +144,7 @@ def eval_metrics(values: dict[str, Any], prefix: str = "") -> dict[str, float]:
             isinstance(value, int | float)
             and not isinstance(value, bool)
             and key not in EVAL_SKIP
-            and not key.endswith(("_std", "_sd"))
+            and not key.endswith(("_std", "_sd", "_episodes"))
             and math.isfinite(value)
         ):
             out[name] = float(value)
@@ -168,6 +177,8 @@ class RunModel:
         """Transitions replay had inserted by the newest stats (environment steps)."""
         self.version = 0
         """Bumped on every change, so a view knows when to redraw."""
+        self.headline: str | None = None
+        """The metric the evaluator names as its protocol's headline (its chart comes first)."""
         self._last_eval_key: tuple[Any, ...] | None = None
 
     # -- feeding --------------------------------------------------------------------------
@@ -212,6 +223,8 @@ class RunModel:
             float(self.env_steps),
         )
         metrics = eval_metrics(values)
+        if isinstance(values.get("headline"), str) and values["headline"] in metrics:
+            self.headline = values["headline"]
         for metric, y in metrics.items():
             chart = f"eval/{metric}"
             if chart not in self.eval_charts:
@@ -236,8 +249,10 @@ class RunModel:
     # -- reading ----------------------------------------------------------------------------
 
     def charts(self) -> list[Chart]:
-        """Evaluation charts (sorted by metric) then the stats charts."""
-        return [*sorted(self.eval_charts.values(), key=lambda c: c.id), *STAT_CHARTS]
+        """Evaluation charts (the headline first, then by metric) then the stats charts."""
+        first = f"eval/{self.headline}"
+        ordered = sorted(self.eval_charts.values(), key=lambda c: (c.id != first, c.id))
+        return [*ordered, *STAT_CHARTS]
 
     def since(self, seq: int) -> list[Point]:
         """The points after sequence number `seq`, oldest first."""

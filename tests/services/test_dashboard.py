@@ -1,0 +1,239 @@
+"""Watching a run: the web dashboard in a real headless Chromium, `watch --once` and `plot`.
+
+One short real launch (CartPole, 1 actor, real Zenoh on loopback) serves every test of the
+module. The browser is Debian's chromium driven by Selenium through Debian's chromedriver
+(installed with apt when missing; the browser test is skipped, with the reason printed, only
+when that install fails).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import time
+import urllib.request
+
+import pytest
+
+from adfq.transport import free_port
+
+from .helpers import FAST, cli, launch_state, start_launch, wait_for
+
+pytestmark = pytest.mark.slow
+
+APT = (
+    "apt-get update -qq && DEBIAN_FRONTEND=noninteractive "
+    "apt-get install -y -qq chromium chromium-driver"
+)
+SCREENSHOT_COPY = "ADFQ_DASHBOARD_SCREENSHOT"
+"""Set to a path to keep a copy of the screenshot (how docs/dashboard.png was made)."""
+
+
+def _browser_paths() -> tuple[str, str] | None:
+    browser, driver = shutil.which("chromium"), shutil.which("chromedriver")
+    return (browser, driver) if browser and driver else None
+
+
+@pytest.fixture(scope="session")
+def chromium() -> tuple[str, str]:
+    """(chromium, chromedriver) paths; installs Debian's packages when they are missing."""
+    found = _browser_paths()
+    if found is None:
+        done = subprocess.run(["bash", "-c", APT], capture_output=True, text=True, timeout=900)
+        found = _browser_paths()
+        if found is None:
+            reason = f"chromium could not be installed ({APT!r}: {done.stderr.strip()[-300:]})"
+            print(reason)
+            pytest.skip(reason)
+    return found
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory):
+    """A running CartPole launch (1 actor) with its dashboard: (run_dir, launch state, url)."""
+    root = tmp_path_factory.mktemp("dash")
+    run_dir = root / "run"
+    port = free_port()
+    proc = start_launch(
+        run_dir,
+        *("--actors", "1", "--preset", "cartpole", "--minutes", "3"),
+        *FAST,
+    )
+    dash = None
+    try:
+        state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
+        dash = subprocess.Popen(cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)))
+        url = f"http://127.0.0.1:{port}/"
+        wait_for(lambda: _get_json(url + "api/runs"), 60, "the dashboard to answer")
+        yield run_dir, state, url
+    finally:
+        stop_at = time.monotonic()
+        if dash is not None:
+            dash.send_signal(signal.SIGINT)
+            dash.wait(timeout=20)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+        print(f"launch stopped {time.monotonic() - stop_at:.1f} s after SIGTERM")
+
+
+def _get_json(url: str):
+    try:
+        with urllib.request.urlopen(url, timeout=2) as reply:
+            return json.loads(reply.read())
+    except OSError:
+        return None
+
+
+def _driver(paths: tuple[str, str]):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = paths[0]
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        options.add_argument(arg)
+    options.add_argument("--window-size=1400,2000")
+    return webdriver.Chrome(service=Service(paths[1]), options=options)
+
+
+def _js(driver, expr: str):
+    return driver.execute_script(f"return {expr};")
+
+
+def _row(driver, name: str) -> dict | None:
+    return _js(
+        driver,
+        f"(r => r && {{alive: r.dataset.alive, restarts: +r.dataset.restarts}})"
+        f"(document.querySelector('tr[data-service=\"{name}\"]'))",
+    )
+
+
+def _points(driver, chart: str) -> int:
+    return _js(
+        driver,
+        f"+(document.querySelector('[data-chart=\"{chart}\"]') || {{dataset: {{}}}})"
+        ".dataset.points || 0",
+    )
+
+
+def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path):
+    run_dir, state, url = live_run
+    driver = _driver(chromium)
+    try:
+        driver.get(url)
+        wait_for(lambda: _points(driver, "actor_rate") >= 3, 60, "actor throughput points")
+        assert _js(driver, "document.querySelectorAll('[data-chart=\"actor_rate\"] canvas').length")
+        first = wait_for(
+            lambda: _js(
+                driver,
+                "[...document.querySelectorAll('[data-chart^=\"eval/\"]')]"
+                ".filter(e => +e.dataset.points > 0).map(e => e.dataset.chart)",
+            ),
+            60,
+            "an evaluation point",
+        )
+        assert "eval/return_mean" in first
+        for chart in ("replay_rate", "learner_rate", "replay_size", "loss", "returns"):
+            wait_for(lambda c=chart: _points(driver, c) > 0, 30, f"points on {chart}")
+        before = _points(driver, "actor_rate")
+        wait_for(lambda: _points(driver, "actor_rate") > before, 10, "new points arriving")
+        assert _row(driver, "actor/0") == {"alive": "true", "restarts": 0}
+
+        os.kill(state["services"]["actor/0"]["pid"], signal.SIGKILL)
+        wait_for(
+            lambda: _row(driver, "actor/0")["alive"] == "false",
+            15,
+            "actor/0 shown dead",
+            interval=0.1,
+        )
+        wait_for(
+            lambda: _row(driver, "actor/0") == {"alive": "true", "restarts": 1},
+            60,
+            "actor/0 shown restarted",
+            interval=0.2,
+        )
+        wait_for(lambda: _points(driver, "actor_rate") > before + 2, 30, "the restarted actor")
+        assert _js(driver, "window.adfq.snapshots") == 1, "the page reloaded its history"
+
+        shot = tmp_path / "dashboard.png"
+        driver.save_screenshot(str(shot))
+        assert shot.stat().st_size > 20_000
+        if os.environ.get(SCREENSHOT_COPY):
+            shutil.copy(shot, os.environ[SCREENSHOT_COPY])
+        lags = sorted(_js(driver, "window.adfq.lags"))
+        print(
+            f"dashboard lag over {len(lags)} points: median {statistics.median(lags):.0f} ms, "
+            f"p95 {lags[int(0.95 * (len(lags) - 1))]:.0f} ms, max {lags[-1]:.0f} ms"
+        )
+        assert lags and statistics.median(lags) < 5_000
+
+        # A second dashboard started now gets the history from the run's MCAP files.
+        port = free_port()
+        late = subprocess.Popen(
+            cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)),
+            stdout=subprocess.DEVNULL,
+        )
+        try:
+            started_ns = time.time_ns()
+            later = f"http://127.0.0.1:{port}/"
+            body = wait_for(lambda: _get_json(later + "api/state"), 60, "the late dashboard")
+            oldest = min(p[5] for p in body["points"])
+            assert started_ns - oldest > 10e9, "no history older than the late dashboard"
+            driver.get(later)
+            wait_for(lambda: _points(driver, "actor_rate") > 10, 30, "history in the late page")
+        finally:
+            late.send_signal(signal.SIGINT)
+            late.wait(timeout=20)
+    finally:
+        driver.quit()
+
+
+def test_watch_once_prints_the_run(live_run):
+    run_dir, _, _ = live_run
+    done = subprocess.run(
+        cli("watch", "--run-dir", str(run_dir), "--once", "--wait", "2"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "COLUMNS": "160"},
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    out = done.stdout
+    for name in ("replay/0", "learner/0", "evaluator/0", "actor/0", "return_mean"):
+        assert name in out
+    assert "alive" in out and any(c in out for c in "\u2581\u2582\u2583\u2584\u2585\u2586\u2587")
+
+
+def test_plot_draws_the_recorded_run(live_run, tmp_path):
+    run_dir, _, _ = live_run
+    out = tmp_path / "curves.png"
+    done = subprocess.run(
+        cli("plot", "--run-dir", str(run_dir), "--compare", str(run_dir), "--out", str(out)),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "2 run(s)" in done.stdout and out.stat().st_size > 50_000
+    from matplotlib.image import imread
+
+    assert imread(out).shape[1] >= 1800  # three panels of 6 in at 120 dpi
+
+    empty = tmp_path / "not-a-run"
+    empty.mkdir()
+    bad = subprocess.run(
+        cli("plot", "--run-dir", str(empty)), capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "no recordings" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_dashboard_rejects_bad_options(tmp_path):
+    done = subprocess.run(
+        cli("dashboard", "--run-dir", str(tmp_path)), capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2 and "launch.json" in done.stderr
