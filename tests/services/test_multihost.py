@@ -9,6 +9,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import uuid
 
 import pytest
@@ -123,6 +124,42 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
         assert s["stats"]["replay/0"]["actors"]["0"]["transitions"] >= 500
         assert s["stats"]["replay/0"]["gaps"] == 0
         assert s["stats"]["router/0"]["secured"] and s["stats"]["router/0"]["denied"] == 0
+
+        probe = subprocess.run(
+            [
+                "ip",
+                "netns",
+                "exec",
+                b,
+                sys.executable,
+                "-m",
+                "tests.services.access_probe",
+                str(secrets),
+                router_ep,
+                run,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert probe.returncode == 0, probe.stderr
+        assert json.loads(probe.stdout) == {
+            "no_certificate": "refused",
+            "wrong_password": "refused",
+        }
+        before = s["stats"]["replay/0"]["inserted"]
+
+        def refused_and_unnoticed():
+            s = status()
+            denied = s["stats"].get("router/0", {}).get("denied_by", {}) if s else {}
+            counted = denied.get(f"actor-0 Put (ingress) adfq/{run}/weights", 0) >= 1 and (
+                denied.get(f"actor-0 Put (ingress) adfq/{run}/transitions/1", 0) >= 1
+            )
+            return counted and s["stats"]["replay/0"]["inserted"] > before and s
+
+        s = wait_for(refused_and_unnoticed, 60, "refusals counted while the run goes on", 1.0)
+        assert s["stats"]["replay/0"]["gaps"] == 0 and s["stats"]["replay/0"]["rejected"] == 0
+        assert s["stats"]["actor/0"]["rejected"] == 0  # no forged weights reached the actor
     finally:
         for proc in reversed(procs):
             proc.send_signal(signal.SIGTERM)
