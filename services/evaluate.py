@@ -160,13 +160,16 @@ def evaluate_run(
     except Exception as err:  # a damaged or foreign file: say which and why, in one line
         raise _fail(f"--checkpoint {checkpoint}: {path} does not load ({err})") from err
 
+    from services.evaluator.best import BEST_SCHEMA
     from services.evaluator.core import EvaluatorCore
 
+    # A best checkpoint's step is the env step of its evaluation; a learner's is its updates.
+    step = meta.get("step") if meta.get("schema") == BEST_SCHEMA else None
     torch.set_num_threads(1)
     core = EvaluatorCore(cfg)
     cpu = time.process_time()
     try:
-        result = core.evaluate(weights, meta.get("version", -1), meta.get("step"), episodes)
+        result = core.evaluate(weights, meta.get("version", -1), step, episodes)
     except RuntimeError as err:
         raise _fail(f"--checkpoint {checkpoint}: weights do not fit the run's network") from err
     cpu_s = time.process_time() - cpu
@@ -182,7 +185,7 @@ def evaluate_run(
         "headline": result["headline"],
         "checkpoint": str(path),
         "version": meta.get("version"),
-        "step": meta.get("step"),
+        "step": step,
         "episodes": episodes,
         "cpu_s": round(cpu_s, 3),
         "results": columns,
@@ -191,7 +194,7 @@ def evaluate_run(
         record["planner_budget_s"] = planner_budget
     title = (
         f"{cfg.name}: {protocol.name} protocol, {label} checkpoint (version "
-        f"{meta.get('version', '-')}, step {meta.get('step', '-')}), headline "
+        f"{meta.get('version', '-')}, env step {step if step is not None else '-'}), headline "
         f"{result['headline']}"
     )
     out = run_dir / f"evaluation-{label}"

@@ -1,0 +1,122 @@
+"""`adfq-train evaluate --run-dir`: the live protocol offline on a real run folder (made by the
+inline trainer), the planner on the identical tracking episodes, and bad input."""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+
+import pytest
+from typer.testing import CliRunner
+
+from adfq.config import dump_toml, load_config
+from services.cli import app
+from services.evaluator.best import BestCheckpoint, best_path
+from services.evaluator.core import EvaluatorCore
+from services.inline import train
+from services.learner.core import LearnerCore
+from services.learner.service import checkpoint_path
+
+from .helpers import cli
+
+
+def _run_folder(run_dir, cfg, weights=None):
+    """A run folder as a run leaves it: config.toml and the learner checkpoint."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.toml").write_text(dump_toml(cfg))
+    probe = EvaluatorCore(cfg)
+    learner = LearnerCore(cfg, probe.env.observation_space, probe.num_actions)
+    if weights is not None:
+        learner.net.load_state_dict(weights)
+        learner.step = learner.version = 200
+    learner.checkpoint(checkpoint_path(run_dir))
+    return learner.state_dict()
+
+
+@pytest.fixture(scope="module")
+def cartpole_run(tmp_path_factory):
+    """A few hundred inline CartPole steps; the best is the final weights' evaluation."""
+    run_dir = tmp_path_factory.mktemp("runs") / "cartpole"
+    cfg = load_config(
+        None,
+        [
+            "name=evalcmd",
+            "learner.total_steps=300",
+            "learner.learning_starts=100",
+            "evaluator.every_steps=100",
+            "evaluator.episodes=2",
+        ],
+        base="cartpole-det",
+    )
+    history = train(cfg, progress=False)
+    weights = _run_folder(run_dir, cfg, history.final_weights)
+    result = EvaluatorCore(cfg).evaluate(weights, version=200, step=300)
+    assert BestCheckpoint(best_path(run_dir), logging.getLogger("test")).offer(result, weights)
+    return run_dir, cfg, weights
+
+
+def test_evaluate_latest_prints_and_saves_the_live_protocol_numbers(cartpole_run):
+    run_dir, cfg, weights = cartpole_run
+    done = subprocess.run(
+        cli("evaluate", "--run-dir", str(run_dir), "--checkpoint", "latest", "--episodes", "3"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "return_mean" in done.stdout and "cartpole protocol" in done.stdout
+    record = json.loads((run_dir / "evaluation-latest.json").read_text())
+    live = EvaluatorCore(cfg).evaluate(weights, version=200, episodes=3)
+    offline = record["results"]["latest"]
+    for key in ("return_mean", "return_std", "q_mean", "discounted_return_mean", "episodes"):
+        assert offline[key] == live[key], key
+    assert (record["version"], record["protocol"]) == (200, "cartpole")
+    assert "| return_mean |" in (run_dir / "evaluation-latest.md").read_text()
+
+
+def test_evaluate_best_reads_the_evaluator_best_checkpoint(cartpole_run):
+    run_dir, _, _ = cartpole_run
+    result = CliRunner().invoke(app, ["evaluate", "--run-dir", str(run_dir)])
+    assert result.exit_code == 0, result.output
+    record = json.loads((run_dir / "evaluation-best.json").read_text())
+    assert (record["version"], record["step"]) == (200, 300)
+    saved = json.loads(best_path(run_dir).with_suffix(".json").read_text())
+    assert record["results"]["best"]["return_mean"] == saved["score"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--run-dir", "{missing}"], "is not a folder"),
+        (["--run-dir", "{empty}"], "has no config.toml"),
+        (["--run-dir", "{run}", "--checkpoint", "{missing}/x.safetensors"], "no checkpoint at"),
+        (["--run-dir", "{run}", "--checkpoint", "{run}/config.toml"], "does not load"),
+        (["--run-dir", "{run}", "--against", "planner"], "tracking runs only"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(cartpole_run, tmp_path, args, message):
+    run_dir, _, _ = cartpole_run
+    (tmp_path / "empty").mkdir()
+    paths = {"missing": tmp_path / "nope", "empty": tmp_path / "empty", "run": run_dir}
+    argv = ["evaluate", *(a.format(**paths) for a in args)]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("evaluate: ") and message in lines[0]
+
+
+def test_against_planner_plays_the_same_tracking_episodes(tmp_path):
+    cfg = load_config(None, ["name=evaltrack"], base="attn")
+    _run_folder(tmp_path / "attn", cfg)
+    argv = ["evaluate", "--run-dir", str(tmp_path / "attn"), "--checkpoint", "latest"]
+    argv += ["--episodes", "1", "--against", "planner", "--planner-budget", "0.01"]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "attn" / "evaluation-latest.json").read_text())
+    learner, planner = record["results"]["latest"], record["results"]["planner"]
+    assert record["protocol"] == "tracking" and record["planner_budget_s"] == 0.01
+    keys = [k for k in learner if k.endswith("_J_bar")]
+    assert len(keys) == 6 and set(keys) <= set(planner)  # 5 sets + the overall mean
+    assert planner["protocol_episodes"] == learner["protocol_episodes"] == 1
+    assert "planner" in (tmp_path / "attn" / "evaluation-latest.md").read_text()
