@@ -210,7 +210,10 @@ def launch(
         raise typer.Exit(2)
     if steps is None and minutes is None:
         steps = cfg.learner.total_steps
-    raise typer.Exit(run_launch(cfg, run_dir, actors, steps=steps, minutes=minutes))
+    num_actors = cfg.actor.num_actors if resume else actors
+    raise typer.Exit(
+        run_launch(cfg, run_dir, num_actors, steps=steps, minutes=minutes, resume=resume)
+    )
 
 
 @app.command()

@@ -30,6 +30,7 @@ from adfq import access, wire
 from adfq.config import RunConfig, dump_toml
 from adfq.transport import Keys, local_endpoint, subscribe
 from services.access_cli import Router
+from services.runlock import GENERATION_ENV, RunFolderBusy, RunLock
 from services.runtime import CONFIG_FILE
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
@@ -85,20 +86,64 @@ class Child:
         return self.proc is not None and self.proc.poll() is None
 
 
+BUDGET_FILE = "budget.json"
+BUDGET_SAVE_S = 2.0
+"""Seconds between saves of the budget's progress to the run folder."""
+
+
 @dataclass
 class Budget:
-    """When a run ends on its own: transitions in replay and/or wall-clock minutes."""
+    """When a run ends on its own: transitions in replay and/or wall-clock minutes.
+
+    Saved in the run folder (`budget.json`: the limits, minutes used, transitions inserted), so
+    `--resume` continues the same budget and `--resume --steps N` / `--minutes M` extends it.
+    """
 
     steps: int | None = None
     minutes: float | None = None
     started: float = field(default_factory=time.monotonic)
+    inserted: int = 0
 
     def spent(self, replay_inserted: int) -> str | None:
+        self.inserted = max(self.inserted, replay_inserted)
         if self.steps is not None and replay_inserted >= self.steps:
             return f"step budget reached ({replay_inserted} >= {self.steps} transitions)"
         if self.minutes is not None and time.monotonic() - self.started >= 60 * self.minutes:
             return f"time budget reached ({self.minutes} min)"
         return None
+
+    def save(self, run_dir: Path) -> None:
+        record = {
+            "steps": self.steps,
+            "minutes": self.minutes,
+            "elapsed_s": round(time.monotonic() - self.started, 1),
+            "inserted": self.inserted,
+        }
+        tmp = run_dir / f".{BUDGET_FILE}.tmp"
+        tmp.write_text(json.dumps(record))
+        tmp.replace(run_dir / BUDGET_FILE)
+
+    @classmethod
+    def resumed(cls, run_dir: Path, steps: int | None, minutes: float | None) -> Budget:
+        """The saved budget of a run, with `steps` / `minutes` given on the command line
+        replacing the saved limits (the minutes already used still count)."""
+        try:
+            saved = json.loads((run_dir / BUDGET_FILE).read_text())
+        except (OSError, ValueError):
+            saved = {}
+        elapsed = float(saved.get("elapsed_s", 0.0))
+        return cls(
+            steps=steps if steps is not None else saved.get("steps"),
+            minutes=minutes if minutes is not None else saved.get("minutes"),
+            started=time.monotonic() - elapsed,
+            inserted=int(saved.get("inserted", 0)),
+        )
+
+    def already_spent(self) -> str | None:
+        """Why a resumed run has nothing left to do (None: it has)."""
+        if self.steps is None and self.minutes is None:
+            return None
+        return self.spent(self.inserted)
 
 
 def service_argv(
@@ -144,6 +189,7 @@ class Launcher:
         self.reason = ""
         self.exit_code = 0
         self.budget_spent = False
+        self._budget_saved = 0.0
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
         secured = access.secured(cfg.transport)
@@ -206,6 +252,9 @@ class Launcher:
         self._supervise()
         inserted = int(self.stats.get("replay/0", {}).get("inserted", 0))
         spent = self.budget.spent(inserted)
+        if time.monotonic() - self._budget_saved >= BUDGET_SAVE_S:
+            self._budget_saved = time.monotonic()
+            self.budget.save(self.run_dir)
         if spent:
             self.reason = spent
             self.budget_spent = True
@@ -301,6 +350,7 @@ class Launcher:
         self.stats_in.close()
         self.eval_in.close()
         self.router.close()
+        self.budget.save(self.run_dir)
         summary = self.run_dir / "launch-summary.txt"
         summary.write_text(self.status_line() + "\n")
 
@@ -438,10 +488,32 @@ def launch(
     steps: int | None = None,
     minutes: float | None = None,
     live: bool | None = None,
+    resume: bool = False,
 ) -> int:
-    """Run the whole topology; returns the process exit code."""
+    """Run the whole topology; returns the process exit code.
+
+    Holds the run folder's lock (`services.runlock`) for the whole run: a second launcher on
+    the same folder exits 2 naming this one's pid.
+    """
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if live is None:
         live = sys.stdout.isatty()
-    launcher = Launcher(cfg, run_dir, num_actors, Budget(steps, minutes), live)
-    return launcher.run()
+    budget = Budget.resumed(run_dir, steps, minutes) if resume else Budget(steps, minutes)
+    if resume and (spent := budget.already_spent()):
+        print(
+            f"launch: {run_dir} already finished its budget ({spent}); extend it with "
+            "--resume --steps N (more transitions) or --minutes M",
+            file=sys.stderr,
+        )
+        return 2
+    lock = RunLock(run_dir)
+    try:
+        generation = lock.acquire()
+    except RunFolderBusy as err:
+        print(f"launch: {err}", file=sys.stderr)
+        return 2
+    os.environ[GENERATION_ENV] = str(generation)
+    try:
+        return Launcher(cfg, run_dir, num_actors, budget, live).run()
+    finally:
+        lock.release()

@@ -28,6 +28,7 @@ from adfq.certs import identity
 from adfq.config import RunConfig, dump_toml, load_config
 from adfq.recording import Recorder
 from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
+from services.runlock import Generation
 
 CONFIG_FILE = "config.toml"
 M = TypeVar("M")
@@ -119,10 +120,12 @@ class ServiceShell:
             roll_minutes=30.0,
             transitions_sample_every=cfg.replay.record_transitions_every,
         )
+        self.generation = Generation.from_env(run_dir)
         self._declared: list[Any] = []
         self._stats_every = stats_every_s
         self._last_stats = 0.0
         self.started = time.monotonic()
+        self.superseded = False
 
     def _install_signals(self) -> None:
         def on_signal(signum: int, _frame: Any) -> None:
@@ -146,13 +149,37 @@ class ServiceShell:
             self.rejects.reject(err, source)
             return None
 
+    def may_write(self) -> bool:
+        """Whether this service still owns the run folder; if not, log it and stop.
+
+        Call before every durable write (`services.runlock`): an orphan of an older launcher
+        generation must not overwrite what the resumed run writes.
+        """
+        if not self.generation.superseded():
+            return True
+        if not self.stop.is_set():
+            self.log.error(
+                "run folder taken over by launcher generation %s (this service is of %s): "
+                "not writing, stopping",
+                self.generation.current(),
+                self.generation.own,
+            )
+            self.superseded = True
+            self.stop.set()
+        return False
+
     def stats_due(self) -> bool:
         """Whether `stats_every_s` passed since the last published stats."""
         return time.monotonic() - self._last_stats >= self._stats_every
 
     def publish_stats(self, values: dict[str, Any]) -> None:
-        """Publish and record a stats snapshot (adds uptime and rejected-message counts)."""
+        """Publish and record a stats snapshot (adds uptime and rejected-message counts).
+
+        Once a second, so it is also where a superseded service notices and stops.
+        """
         self._last_stats = time.monotonic()
+        if not self.may_write():
+            return
         values = {
             **values,
             "uptime_s": round(self._last_stats - self.started, 3),
@@ -209,3 +236,5 @@ def run_service(
         build(shell).run()
     finally:
         shell.close()
+    if shell.superseded:
+        raise SystemExit(3)

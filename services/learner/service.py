@@ -210,6 +210,8 @@ class LearnerService:
         return first or timed or since >= lc.checkpoint_every_updates
 
     def checkpoint(self) -> None:
+        if not self.shell.may_write():
+            return
         self.core.checkpoint(self.checkpoint_file)
         self._last_checkpoint = time.monotonic()
         self._checkpointed_step = self.core.step

@@ -184,7 +184,7 @@ class ReplayService:
             except ValueError as err:
                 self.shell.rejects.reject(wire.WireError(wire.Problem.SHAPE, str(err)))
             else:
-                if added:
+                if added and self.shell.may_write():
                     self.log.append(payload)
                     self.shell.recorder.transitions(batch)
             self._taken(batch)
@@ -271,6 +271,8 @@ class ReplayService:
         """
         if self._writer is not None:
             self._writer.join()
+        if not self.shell.may_write():
+            return
         start = time.monotonic()
         self._last_snapshot = start
         state = self.core.snapshot_state()

@@ -97,6 +97,15 @@ def test_launch_two_actors_runs_to_its_budget(tmp_path):
     # Full batches of 50, except an actor's last one, flushed partial when it stops.
     assert all(1 <= n <= 50 for n in sizes) and sizes.count(50) >= len(sizes) - 2
 
+    again = subprocess.run(
+        cli("launch", "--run-dir", str(run_dir), "--resume"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 2 and "already finished its budget" in again.stderr
+    assert "--steps N" in again.stderr
+
 
 def _stats(state, role_id):
     _, stats = collect_status([state["endpoint"]], state["run"], 1.5)
@@ -125,6 +134,15 @@ def test_crashed_services_are_restarted_and_resume(tmp_path):
             120,
             "the learner to update",
         )
+
+        second = subprocess.run(
+            cli("launch", "--run-dir", str(run_dir), "--resume"),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert second.returncode == 2
+        assert f"in use by launcher pid {proc.pid}" in second.stderr
 
         state = _kill_and_await_restart(run_dir, state, "actor/0", signal.SIGKILL, 30)
         replay = wait_for(
