@@ -5,6 +5,7 @@ prone and supine alternating, the env's own random limbs) and runs a policy unti
 (success) or the env's step limit truncates. The thesis reports the failures among 15 trials
 and, per trial, 1 / transitions (Fig 3.6, higher is faster). ``ManualMotion`` is the manual
 baseline: M_F when the robot lies on its chest (pitch ≥ 0), M_B otherwise, played in order.
+``protocol_results`` is the evaluator's stand-up protocol (registered in ``envs.protocols``).
 """
 
 from __future__ import annotations
@@ -55,14 +56,16 @@ def run_trial(env: Any, policy: Policy, seed: int, side: str) -> dict[str, Any]:
     """One trial from the fallen pose (seed, side); the env's step limit ends a failure.
 
     Returns:
-        {"seed", "side", "success", "transitions", "actions"}.
+        {"seed", "side", "success", "transitions", "return", "actions"}.
     """
     obs, _ = env.reset(seed=seed, options={"side": side})
     actions: list[int] = []
+    ret = 0.0
     while True:
         a = int(policy(obs, len(actions)))
         actions.append(a)
-        obs, _, terminated, truncated, _ = env.step(a)
+        obs, reward, terminated, truncated, _ = env.step(a)
+        ret += float(reward)
         if terminated or truncated:
             break
     return {
@@ -70,6 +73,7 @@ def run_trial(env: Any, policy: Policy, seed: int, side: str) -> dict[str, Any]:
         "side": side,
         "success": bool(terminated),
         "transitions": len(actions),
+        "return": ret,
         "actions": actions,
     }
 
@@ -89,4 +93,45 @@ def summarise(trials: Sequence[dict[str, Any]]) -> dict[str, float]:
         "successes": float(len(wins)),
         "success_rate": len(wins) / len(trials) if trials else float("nan"),
         "mean_transitions": float(np.mean(wins)) if wins else float("nan"),
+    }
+
+
+def protocol_results(ctx: Any) -> dict[str, float | int | None]:
+    """The evaluator's stand-up protocol: the policy of ``ctx`` (an ``envs.protocols``
+    ``EvalContext``) at ``evaluator.eps`` from the fixed fallen poses (the first
+    ``ctx.episodes`` of them when set, else all 15).
+
+    Returns:
+        ``episodes``, ``eps``, ``success_rate`` (the headline), ``successes``,
+        ``mean_transitions`` (None when none stood up), ``speed`` (mean of 1 / transitions,
+        0 for a failure: Fig 3.6's y-axis) and ``return_mean`` / ``return_std``.
+    """
+    from adfq.config import derive_seed
+
+    eps = ctx.cfg.evaluator.eps
+    starts = EVAL_STARTS[: ctx.episodes] if ctx.episodes else EVAL_STARTS
+    env = ctx.env()
+    agent = ctx.make_policy(eps, derive_seed(0, "standup", "policy"))
+    trials = []
+
+    def policy(obs: np.ndarray, _step: int) -> int:
+        return int(agent.act(obs))
+
+    try:
+        for seed, side in starts:
+            ctx.check_stop()
+            trials.append(run_trial(env, policy, seed, side))
+    finally:
+        env.close()
+    s = summarise(trials)
+    returns = [t["return"] for t in trials]
+    return {
+        "episodes": len(trials),
+        "eps": eps,
+        "success_rate": s["success_rate"],
+        "successes": int(s["successes"]),
+        "mean_transitions": None if np.isnan(s["mean_transitions"]) else s["mean_transitions"],
+        "speed": float(np.mean([t["success"] / t["transitions"] for t in trials])),
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
     }
