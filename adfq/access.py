@@ -168,7 +168,13 @@ def session_security(
                 "transport.auth.dictionary_file", auth.dictionary_file, who
             )
     if router and transport.access_control:
-        fields["acl"] = acl_rules(run, num_actors, by_cert=tls.enabled, by_user=auth.enabled)
+        by_cert = tls.enabled and tls.mtls
+        if not (by_cert or auth.enabled):
+            raise ValueError(
+                "transport.access_control: needs transport.tls.mtls or transport.auth to tell "
+                "identities apart (TLS without client certificates names nobody)"
+            )
+        fields["acl"] = acl_rules(run, num_actors, by_cert=by_cert, by_user=auth.enabled)
     return Security(**fields)
 
 

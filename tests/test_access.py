@@ -247,3 +247,27 @@ def test_launch_wiring_of_a_secured_run(secrets, tmp_path):
     found = credential_problems(cfg)
     assert {line.split(":")[0] for line in found} == {"learner", "evaluator", "actor-0"}
     assert all("no file" in line for line in found)
+
+
+def test_server_only_tls_with_passwords_identifies_clients_by_username(secrets):
+    cfg = load_config(
+        None, [f"name={RUN}", *secrets_overrides(secrets), "transport.tls.mtls=false"]
+    )
+    router_security = session_security(cfg.transport, RUN, 2, "router", router=True)
+    assert router_security is not None and router_security.acl is not None
+    assert all("cert_common_names" not in s for s in router_security.acl["subjects"])
+    ep = transport.local_endpoint("tls")
+    with transport.open_session("router", [ep], security=router_security):
+        learner = session_security(cfg.transport, RUN, 2, "learner")
+        assert learner is not None
+        no_cert = Security(**{**learner.__dict__, "cert": None, "key": None})
+        transport.open_session("client", connect=[ep], security=no_cert).close()
+        with pytest.raises(zenoh.ZError):
+            wrong = Security(**{**no_cert.__dict__, "password": "nope"})
+            transport.open_session("client", connect=[ep], security=wrong).close()
+    no_auth = load_config(
+        None,
+        [*secrets_overrides(secrets), "transport.tls.mtls=false", "transport.auth.enabled=false"],
+    )
+    with pytest.raises(ValueError, match="tell identities apart"):
+        session_security(no_auth.transport, RUN, 2, "router", router=True)
