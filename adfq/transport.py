@@ -215,6 +215,12 @@ class Security:
         return out
 
 
+LEASE_MS = 2000
+"""Link lease: a peer silent this long (hung, cut off) is dropped and its liveliness tokens go
+with it, so a service's death is seen within 2 s even when no TCP reset announces it (Zenoh's
+default is 10 s; keep-alives go 4 times per lease)."""
+
+
 def zenoh_config(
     mode: str = "peer",
     listen: Sequence[str] | None = None,
@@ -262,6 +268,7 @@ def zenoh_config(
         "mode": mode,
         "connect/endpoints": endpoints["connect"],
         "scouting/multicast/enabled": multicast_scouting,
+        "transport/link/tx/lease": LEASE_MS,
     }
     if listen is not None:
         entries["listen/endpoints"] = endpoints["listen"]
