@@ -314,6 +314,14 @@ def _tracking(ctx: EvalContext) -> Result:
     return out
 
 
+def _standup(ctx: EvalContext) -> Result:
+    """Thesis 3.6.3: the 15 fixed fallen poses of ``envs.standup.evaluation`` (success rate,
+    transitions to stand)."""
+    from envs.standup.evaluation import protocol_results
+
+    return protocol_results(ctx)
+
+
 def _planner(budget_s: float) -> PolicyFactory:
     """The search planner of section 7.4.1 (ARVI), ``budget_s`` seconds per plan."""
     from envs.tracking.planner import SearchPlanner
@@ -368,6 +376,7 @@ TRACKING = EvalProtocol("tracking", "protocol_J_bar", _tracking, {"planner": _pl
 CARTPOLE = EvalProtocol("cartpole", "return_mean", _cartpole)
 ATARI = EvalProtocol("atari", "return_mean", _returns)
 TABULAR = EvalProtocol("tabular", "return_mean", _tabular)
+STANDUP = EvalProtocol("standup", "success_rate", _standup)
 
 register("adfq/ATTN-v0", TRACKING)
 register("adfq/TargetTracking-v1", TRACKING)
@@ -377,3 +386,5 @@ register("CartPole-v1", CARTPOLE)
 register("ale:", ATARI)
 register("adfq/Loop-v0", TABULAR)
 register("adfq/Maze-v0", TABULAR)
+register("adfq/StandupPose-v0", STANDUP)
+register("adfq/Standup-v0", STANDUP)
