@@ -518,6 +518,27 @@ PRESETS: dict[str, dict[str, Any]] = {
         },
         "evaluator": {"every_steps": 2000, "episodes": 5, "eps": 0.05},
     },
+    # Chapter 3 with Deep ADFQ-TS in place of tabular Q: gamma 0.9 (section 3.5), the key-pose
+    # actions, 120 Hz physics with a 0.5 s settle (M_F / M_B outcomes as at 240 Hz, 2.3x the
+    # actions per second); evaluated greedily from the 15 fixed fallen poses (envs.protocols).
+    "standup": {
+        "name": "standup",
+        "env": {
+            "id": "adfq/StandupPose-v0",
+            "kwargs": {"dt": 1.0 / 120.0, "control_substeps": 1, "settle_time": 0.5},
+        },
+        "algo": {"kind": "adfq", "gamma": 0.9, "policy": "thompson", "sigma0": 10.0},
+        "net": {"body": "mlp", "hidden": [128, 128]},
+        "replay": {"capacity": 20_000},
+        "learner": {
+            "lr": 1e-3,
+            "batch_size": 32,
+            "learning_starts": 200,
+            "target_update_every": 200,
+            "total_steps": 20_000,
+        },
+        "evaluator": {"every_steps": 2000, "episodes": 15, "eps": 0.0},
+    },
 }
 
 
@@ -526,7 +547,7 @@ def preset(name: str) -> RunConfig:
 
     Args:
         name: one of ``PRESETS`` ("cartpole", "cartpole-det", "atari", "tracking",
-            "tracking-multi", "attn").
+            "tracking-multi", "attn", "standup").
 
     Returns:
         A validated RunConfig.
