@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from safetensors.numpy import save as save_numpy
+from safetensors.torch import save as save_torch
 
 from adfq import wire
 from adfq.wire import (
@@ -145,7 +147,7 @@ def craft(kind: str, arrays: dict[str, np.ndarray], **meta: str) -> bytes:
 
 def transition_arrays(n: int = 4) -> dict[str, np.ndarray]:
     t = transitions(n)
-    return {name: getattr(t, name) for name in wire._TRANSITION_ARRAYS}
+    return {name: getattr(t, name) for name in wire.TENSOR_KEYS}
 
 
 def expect(problem: Problem, data: bytes, expected=TransitionBatch, **kwargs) -> WireError:
@@ -243,11 +245,12 @@ def test_nan_and_inf_are_rejected() -> None:
     expect(Problem.NONFINITE, craft("transitions", arrays))
     stats = craft("stats", {}, role="learner", service_id="0", time_ns="1", values='{"loss": NaN}')
     expect(Problem.NONFINITE, stats, expected=Stats)
-    w = weights()
-    w.state_dict["0.weight"][0, 0] = float("nan")
-    with pytest.raises(WireError) as info:
-        wire.encode(w, RUN)
-    assert info.value.kind is Problem.NONFINITE
+    for name in ("0.weight", "half"):  # float32 is checked with numpy, bfloat16 with torch
+        w = weights()
+        w.state_dict[name].view(-1)[0] = float("nan")
+        with pytest.raises(WireError) as info:
+            wire.encode(w, RUN)
+        assert info.value.kind is Problem.NONFINITE and name in info.value.detail
 
 
 def test_missing_unexpected_arrays_and_bad_metadata() -> None:
@@ -261,6 +264,9 @@ def test_missing_unexpected_arrays_and_bad_metadata() -> None:
     expect(Problem.METADATA, save_numpy(transition_arrays()))
     bad_json = craft("stats", {}, role="r", service_id="0", time_ns="1", values="{not json")
     expect(Problem.METADATA, bad_json, expected=Stats)
+    half = {"index": torch.zeros(2, dtype=torch.int64), "priority": torch.ones(2).bfloat16()}
+    meta = {"schema": str(wire.SCHEMA_VERSION), "kind": "priorities", "run": RUN}
+    expect(Problem.DTYPE, save_torch(half, metadata=meta), expected=PriorityUpdate)
 
 
 def test_out_of_range_values() -> None:
@@ -394,3 +400,62 @@ def test_insert_ack_rejects_a_sequence_below_minus_one():
     fields = {"actor_id": "0", "incarnation": "5", "pending": "0"}
     expect(Problem.METADATA, craft("insert_ack", {}, seq="x", **fields), InsertAck)
     expect(Problem.VALUE, craft("insert_ack", {}, seq="-7", **fields), InsertAck)
+
+
+# --- a new message kind is one class --------------------------------------------------------------
+
+
+@wire.message_kind
+class Probe:
+    """A test-only kind: this class is all that wire.py learns of it."""
+
+    KIND: ClassVar[str] = "test_probe"
+
+    origin: str = wire.rule(wire.TEXT, "who sent it")
+    count: int = wire.rule(wire.Meta(int, low=1), "at least one")
+    frame: np.ndarray = wire.rule(wire.Array((np.dtype(np.uint8),), obs=True), "`[N, H, W]` uint8")
+    score: np.ndarray = wire.rule(wire.Array((np.dtype(np.float32),), nonneg=True), "`[N]` >= 0")
+
+
+def probe(n: int = 3) -> Probe:
+    rng = np.random.default_rng(n)
+    frame = rng.integers(0, 256, size=(n, 2, 5), dtype=np.uint8)
+    return Probe(origin="test", count=n, frame=frame, score=rng.random(n).astype(np.float32))
+
+
+def test_a_new_kind_is_one_class_round_tripped_and_checked_from_its_table() -> None:
+    msg = probe()
+    assert_same(msg, wire.decode(wire.encode(msg, RUN), Probe, RUN, obs_shape=(2, 5)))
+    assert "score: `[N]` >= 0" in (Probe.__doc__ or "")
+    arrays = {"frame": msg.frame, "score": msg.score}
+    meta = {"origin": "test", "count": "3"}
+    expect(Problem.SHAPE, wire.encode(msg, RUN), Probe, obs_shape=(5, 2))
+    expect(Problem.VALUE, craft("test_probe", arrays, **{**meta, "count": "0"}), Probe)
+    expect(Problem.METADATA, craft("test_probe", arrays, origin="test"), Probe)
+    expect(Problem.MISSING, craft("test_probe", {"frame": msg.frame}, **meta), Probe)
+    for name, value, problem in [
+        ("score", np.array([1.0, -1.0, 0.0], np.float32), Problem.VALUE),
+        ("score", np.array([1.0, np.nan, 0.0], np.float32), Problem.NONFINITE),
+        ("score", np.ones(2, np.float32), Problem.SHAPE),
+        ("frame", msg.frame.astype(np.float32), Problem.DTYPE),
+    ]:
+        expect(problem, craft("test_probe", {**arrays, name: value}, **meta), Probe)
+        with pytest.raises(WireError) as info:
+            wire.encode(dataclasses.replace(msg, **{name: value}), RUN)
+        assert info.value.kind is problem and name in info.value.detail
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        msg.count = 4  # type: ignore[misc]
+
+
+@FUZZ
+@given(st.data())
+def test_fuzz_a_new_kind_truncated_or_flipped_only_raises_wire_error(draw: st.DataObject) -> None:
+    data = wire.encode(probe(draw.draw(st.integers(1, 4))), RUN)
+    pos = draw.draw(st.integers(0, len(data) - 1))
+    with pytest.raises(WireError):
+        wire.decode(data[:pos], Probe, RUN)
+    flipped = data[:pos] + bytes([draw.draw(st.integers(0, 255))]) + data[pos + 1 :]
+    try:
+        wire.decode(flipped, (Probe, *KINDS), RUN)
+    except WireError as err:
+        assert isinstance(err.kind, Problem)
