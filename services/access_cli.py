@@ -169,6 +169,18 @@ def credential_problems(cfg) -> list[str]:
     return found
 
 
+def check_service_credentials(cfg, role: str, service_id: str) -> None:
+    """Exit 2 with one line when a secured run's service lacks its credential files."""
+    from adfq.access import session_security
+    from adfq.certs import identity
+
+    try:
+        session_security(cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id))
+    except ValueError as err:
+        typer.echo(f"{role}: {err}", err=True)
+        raise typer.Exit(2) from err
+
+
 def monitor_security(secrets: Path | None, run_dir: Path | None):
     """`status`'s credentials: from `--secrets`, else from the run folder's config (or None)."""
     from adfq.access import session_security

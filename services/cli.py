@@ -13,7 +13,12 @@ from typing import Annotated
 
 import typer
 
-from services.access_cli import SecretsOpt, certs_app, secrets_overrides
+from services.access_cli import (
+    SecretsOpt,
+    certs_app,
+    check_service_credentials,
+    secrets_overrides,
+)
 
 app = typer.Typer(
     name="adfq-train",
@@ -122,6 +127,7 @@ def _run_service(
             err=True,
         )
         raise typer.Exit(2)
+    check_service_credentials(cfg, role, str(actor_id))
     if not (run_dir / CONFIG_FILE).exists():
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))

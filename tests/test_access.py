@@ -230,6 +230,24 @@ def test_denial_log_skips_zenohs_permission_cache_blocks():
 def test_service_commands_refuse_to_listen_in_a_secured_run(secrets, tmp_path):
     done = _cli("replay", "--run-dir", str(tmp_path / "run"), "--secrets", str(secrets))
     assert done.returncode == 2 and "--mode client" in done.stderr
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / "ca.pem").write_bytes((secrets / "ca.pem").read_bytes())
+    done = _cli(
+        "learner",
+        "--run-dir",
+        str(tmp_path / "run"),
+        "--secrets",
+        str(partial),
+        "--mode",
+        "client",
+        "--connect",
+        "tls/127.0.0.1:7447",
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        f"learner: transport.tls.cert: no file {partial / 'learner.pem'}"
+    ]
     assert secrets_overrides(None) == []
 
 
