@@ -43,7 +43,7 @@ def cartpole_run(tmp_path_factory):
         [
             "name=evalcmd",
             "learner.total_steps=300",
-            "learner.learning_starts=100",
+            "learner.learning_starts=250",
             "evaluator.every_steps=100",
             "evaluator.episodes=2",
         ],
