@@ -98,8 +98,8 @@ def summarise(trials: Sequence[dict[str, Any]]) -> dict[str, float]:
 
 def protocol_results(ctx: Any) -> dict[str, float | int | None]:
     """The evaluator's stand-up protocol: the policy of ``ctx`` (an ``envs.protocols``
-    ``EvalContext``) at ``evaluator.eps`` from the fixed fallen poses (the first
-    ``ctx.episodes`` of them when set, else all 15).
+    ``EvalContext``) at ``evaluator.eps`` from the first ``ctx.episodes`` (else
+    ``evaluator.episodes``, 15 in the standup preset) fixed fallen poses.
 
     Returns:
         ``episodes``, ``eps``, ``success_rate`` (the headline), ``successes``,
@@ -109,7 +109,7 @@ def protocol_results(ctx: Any) -> dict[str, float | int | None]:
     from adfq.config import derive_seed
 
     eps = ctx.cfg.evaluator.eps
-    starts = EVAL_STARTS[: ctx.episodes] if ctx.episodes else EVAL_STARTS
+    starts = EVAL_STARTS[: ctx.episodes or ctx.cfg.evaluator.episodes]
     env = ctx.env()
     agent = ctx.make_policy(eps, derive_seed(0, "standup", "policy"))
     trials = []

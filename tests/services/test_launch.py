@@ -29,17 +29,34 @@ def _launch(run_dir, preset: str, env: str, steps: int, *extra: str):
     )
 
 
+STANDUP_SHORT = [
+    f"--set=env.kwargs.{k}={v}" for k, v in (("motion_time", 0.3), ("settle_time", 0.2))
+]
+"""Short stand-up actions, so the launch test's 300 steps stay cheap."""
+
+
 @pytest.mark.parametrize(
-    "preset, env", [("attn", "adfq/ATTN-v0"), ("tracking", "adfq/TargetTracking-v1")]
+    "preset, env, steps",
+    [
+        ("attn", "adfq/ATTN-v0", 1000),
+        ("tracking", "adfq/TargetTracking-v1", 1000),
+        ("standup", "adfq/StandupPose-v0", 300),
+    ],
 )
-def test_every_env_family_runs_distributed(tmp_path, preset, env):
+def test_every_env_family_runs_distributed(tmp_path, preset, env, steps):
     run_dir = tmp_path / "run"
-    done = _launch(run_dir, preset, env, 1000)
+    done = _launch(run_dir, preset, env, steps, *(STANDUP_SHORT if preset == "standup" else []))
     assert done.returncode == 0, done.stderr[-3000:]
     assert f'id = "{env}"' in (run_dir / "config.toml").read_text()
-    assert stats_records(run_dir, "replay")[-1]["inserted"] >= 1000
+    assert stats_records(run_dir, "replay")[-1]["inserted"] >= steps
     assert stats_records(run_dir, "learner")[-1]["version"] >= 1
     assert max(s["version"] for s in stats_records(run_dir, "actor")) >= 1
+    if preset == "standup":  # no render-episode (tracking only); the family's protocol runs
+        evaluator = stats_records(run_dir, "evaluator")
+        assert {s.get("protocol") for s in evaluator} == {"standup"}
+        rates = [s["success_rate"] for s in evaluator if s.get("success_rate") is not None]
+        assert all(0.0 <= r <= 1.0 for r in rates)
+        return
     out = tmp_path / "episode"
     shown = subprocess.run(
         cli("render-episode", "--run-dir", str(run_dir), "--out", str(out), "--every", "10"),
