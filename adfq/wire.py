@@ -175,6 +175,8 @@ def message_kind(cls: type[_T]) -> type[_T]:
     Their docs are appended to the class docstring.
     """
     made: Any = dataclass(frozen=True, eq=False)(cls)
+    if made.KIND in _CLASSES:
+        raise ValueError(f"message kind {made.KIND!r} is taken by {_CLASSES[made.KIND].__name__}")
     fields = dataclasses.fields(made)
     specs = [(f.name, f.metadata["wire"]) for f in fields]
     _LAYOUTS[made] = _Layout(

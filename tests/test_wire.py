@@ -445,6 +445,8 @@ def test_a_new_kind_is_one_class_round_tripped_and_checked_from_its_table() -> N
         assert info.value.kind is problem and name in info.value.detail
     with pytest.raises(dataclasses.FrozenInstanceError):
         msg.count = 4  # type: ignore[misc]
+    with pytest.raises(ValueError, match="taken by Weights"):
+        wire.message_kind(type("Clash", (), {"KIND": "weights"}))
 
 
 @FUZZ
