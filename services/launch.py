@@ -26,9 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from adfq import access, wire
 from adfq.config import RunConfig, dump_toml
-from adfq.transport import Keys, local_endpoint, subscribe
+from adfq.transport import Keys, local_endpoint, subscribe, watch_alive
 from services.access_cli import Router
 from services.runlock import GENERATION_ENV, RunFolderBusy, RunLock
 from services.runtime import CONFIG_FILE
@@ -198,6 +200,9 @@ class Launcher:
         self.session = self.router.session
         self.stats_in = subscribe(self.session, self.keys.stats_all, capacity=4096)
         self.eval_in = subscribe(self.session, self.keys.metrics_eval, capacity=256)
+        self.alive_in = watch_alive(self.session, self.keys.alive_all)
+        self.tokens: set[str] = set()
+        self.seen_tokens: set[str] = set()
         roles = [("replay", "0"), ("learner", "0"), ("evaluator", "0")]
         roles += [("actor", str(i)) for i in range(num_actors)]
         self.children = [
@@ -289,6 +294,15 @@ class Launcher:
             child = self._by_name.get(name)
             if child is not None and child.alive():
                 child.ready, child.start_failures = True, 0
+        for sample in self.alive_in.drain(limit=1000):
+            name = "/".join(self.keys.last_chunks(str(sample.key_expr), "alive"))
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.tokens.add(name)
+                self.seen_tokens.add(name)
+            elif name in self.tokens:
+                self.tokens.discard(name)
+                if not self.stop.is_set():
+                    print(f"[launch] {name}: liveliness token gone", file=sys.stderr, flush=True)
         for sample in self.eval_in.drain(limit=100):
             try:
                 msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
@@ -349,6 +363,7 @@ class Launcher:
         self._collect()
         self.stats_in.close()
         self.eval_in.close()
+        self.alive_in.close()
         self.router.close()
         self.budget.save(self.run_dir)
         summary = self.run_dir / "launch-summary.txt"
@@ -425,6 +440,8 @@ class Launcher:
         for child in self.children:
             stats = self.stats.get(child.name, {})
             state = "up" if child.alive() else "restarting" if child.restart_at else "down"
+            if child.alive() and child.name in self.seen_tokens - self.tokens:
+                state = "no token"
             table.add_row(child.name, state, str(child.restarts), *self._describe(child, stats))
         table.caption = f"last eval: {self.eval_summary()}   {self.reason}"
         return table

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 import torch
+import zenoh
 
 from adfq import wire
-from adfq.transport import WEIGHTS, Keys, declare_publisher, get_one, open_session
+from adfq.transport import WEIGHTS, Keys, declare_publisher, get_one, open_session, watch_alive
 from services.status import collect_status
 
 from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
@@ -92,7 +94,20 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
             "replay to hold 1000 transitions",
         )
         assert before["snapshots_written"] == 0
+        observer = open_session("peer", [], [state["endpoint"]])
+        tokens = watch_alive(observer, Keys(state["run"]).alive("replay", "0"), history=False)
+        killed_at = time.monotonic()
         os.kill(state["services"]["replay/0"]["pid"], signal.SIGKILL)
+        gone = wait_for(
+            lambda: (s := tokens.recv(timeout=0.1)) and s.kind == zenoh.SampleKind.DELETE,
+            30,
+            "replay's liveliness token to go",
+            interval=0,
+        )
+        token_latency = time.monotonic() - killed_at
+        assert gone
+        tokens.close()
+        observer.close()
         restarted = wait_for(
             lambda: (s := launch_state(run_dir)) and s["services"]["replay/0"]["restarts"] >= 1,
             40,
@@ -113,7 +128,8 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
         f"\nkill -9 replay at {before['inserted']} of {BUDGET} transitions (no snapshot yet): "
         f"{after['replayed_from_log']} batches re-inserted from the log; at the end inserted "
         f"{final['inserted']}, lost {lost}, gaps {final['gaps']}, duplicates "
-        f"{final['duplicates']}; forged version {forged} refused by both actors"
+        f"{final['duplicates']}; forged version {forged} refused by both actors; liveliness "
+        f"token gone {token_latency:.2f} s after the kill"
     )
     assert final["inserted"] == BUDGET and final["gaps"] == 0
     assert final["dropped_over_window"] == 0
