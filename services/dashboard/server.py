@@ -196,8 +196,9 @@ def dashboard_command(
     from services.monitor.sources import TargetError, resolve_target
 
     try:
+        target = resolve_target(connect, run, run_dir)
         _check_port(host, port)
-        dashboard = Dashboard(resolve_target(connect, run, run_dir), host, port)
+        dashboard = Dashboard(target, host, port)
     except TargetError as err:
         print(f"dashboard: {err}", file=sys.stderr)
         return 2

@@ -10,16 +10,22 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import statistics
 import subprocess
 import time
 import urllib.request
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from adfq.transport import free_port
+from services.cli import app
 
 from .helpers import FAST, cli, launch_state, start_launch, wait_for
 
@@ -52,9 +58,19 @@ def chromium() -> tuple[str, str]:
     return found
 
 
+@dataclass
+class LiveRun:
+    """A running launch and its dashboard; `stop()` ends both (idempotent)."""
+
+    run_dir: Path
+    state: dict
+    url: str
+    stop: Callable[[], None]
+
+
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory):
-    """A running CartPole launch (1 actor) with its dashboard: (run_dir, launch state, url)."""
+    """A running CartPole launch (1 actor) with its dashboard."""
     root = tmp_path_factory.mktemp("dash")
     run_dir = root / "run"
     port = free_port()
@@ -63,21 +79,46 @@ def live_run(tmp_path_factory):
         *("--actors", "1", "--preset", "cartpole", "--minutes", "3"),
         *FAST,
     )
-    dash = None
+    dash: list[subprocess.Popen] = []
+
+    def stop() -> None:
+        for server in dash:
+            server.send_signal(signal.SIGINT)
+            server.wait(timeout=20)
+        dash.clear()
+        if proc.poll() is None:
+            _stop_fast(proc, run_dir)
+
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
-        dash = subprocess.Popen(cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)))
+        dash.append(
+            subprocess.Popen(cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)))
+        )
         url = f"http://127.0.0.1:{port}/"
         wait_for(lambda: _get_json(url + "api/runs"), 60, "the dashboard to answer")
-        yield run_dir, state, url
+        yield LiveRun(run_dir, state, url, stop)
     finally:
-        stop_at = time.monotonic()
-        if dash is not None:
-            dash.send_signal(signal.SIGINT)
-            dash.wait(timeout=20)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=120)
-        print(f"launch stopped {time.monotonic() - stop_at:.1f} s after SIGTERM")
+        stop()
+
+
+def _stop_fast(proc: subprocess.Popen, run_dir) -> None:
+    """kill -9 the launcher: its services get SIGTERM together (parent-death signal) and stop
+    at once, rather than one role after another (the ordered stop is test_launch's)."""
+    state = launch_state(run_dir) or {"services": {}}
+    proc.kill()
+    proc.wait(timeout=30)
+    pids = [s["pid"] for s in state["services"].values() if s.get("pid")]
+
+    def gone() -> bool:
+        for pid in pids:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                continue
+            return False
+        return True
+
+    wait_for(gone, 60, "the services to stop", interval=0.2)
 
 
 def _get_json(url: str):
@@ -121,8 +162,8 @@ def _points(driver, chart: str) -> int:
 
 
 def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path):
-    run_dir, state, url = live_run
-    driver = _driver(chromium)
+    run_dir, state, url = live_run.run_dir, live_run.state, live_run.url
+    driver, late = _driver(chromium), None
     try:
         driver.get(url)
         wait_for(lambda: _points(driver, "actor_rate") >= 3, 60, "actor throughput points")
@@ -144,6 +185,12 @@ def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path
         assert _row(driver, "actor/0") == {"alive": "true", "restarts": 0}
 
         os.kill(state["services"]["actor/0"]["pid"], signal.SIGKILL)
+        # Meanwhile a second dashboard starts; it must get the history from the MCAP files.
+        late_port, started_ns = free_port(), time.time_ns()
+        late = subprocess.Popen(
+            cli("dashboard", "--run-dir", str(run_dir), "--port", str(late_port)),
+            stdout=subprocess.DEVNULL,
+        )
         wait_for(
             lambda: _row(driver, "actor/0")["alive"] == "false",
             15,
@@ -171,29 +218,21 @@ def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path
         )
         assert lags and statistics.median(lags) < 5_000
 
-        # A second dashboard started now gets the history from the run's MCAP files.
-        port = free_port()
-        late = subprocess.Popen(
-            cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)),
-            stdout=subprocess.DEVNULL,
-        )
-        try:
-            started_ns = time.time_ns()
-            later = f"http://127.0.0.1:{port}/"
-            body = wait_for(lambda: _get_json(later + "api/state"), 60, "the late dashboard")
-            oldest = min(p[5] for p in body["points"])
-            assert started_ns - oldest > 10e9, "no history older than the late dashboard"
-            driver.get(later)
-            wait_for(lambda: _points(driver, "actor_rate") > 10, 30, "history in the late page")
-        finally:
+        later = f"http://127.0.0.1:{late_port}/"
+        body = wait_for(lambda: _get_json(later + "api/state"), 60, "the late dashboard")
+        oldest = min(p[5] for p in body["points"])
+        assert started_ns - oldest > 10e9, "no history older than the late dashboard"
+        driver.get(later)
+        wait_for(lambda: _points(driver, "actor_rate") > 10, 30, "history in the late page")
+    finally:
+        if late is not None:
             late.send_signal(signal.SIGINT)
             late.wait(timeout=20)
-    finally:
         driver.quit()
 
 
 def test_watch_once_prints_the_run(live_run):
-    run_dir, _, _ = live_run
+    run_dir = live_run.run_dir
     done = subprocess.run(
         cli("watch", "--run-dir", str(run_dir), "--once", "--wait", "2"),
         capture_output=True,
@@ -209,31 +248,30 @@ def test_watch_once_prints_the_run(live_run):
 
 
 def test_plot_draws_the_recorded_run(live_run, tmp_path):
-    run_dir, _, _ = live_run
+    """After the run (the launcher killed -9, so its last files may be unfinished)."""
+    live_run.stop()
+    run_dir = live_run.run_dir
     out = tmp_path / "curves.png"
-    done = subprocess.run(
-        cli("plot", "--run-dir", str(run_dir), "--compare", str(run_dir), "--out", str(out)),
-        capture_output=True,
-        text=True,
-        timeout=120,
+    done = CliRunner().invoke(
+        app, ["plot", "--run-dir", str(run_dir), "--compare", str(run_dir), "--out", str(out)]
     )
-    assert done.returncode == 0, done.stderr
-    assert "2 run(s)" in done.stdout and out.stat().st_size > 50_000
+    assert done.exit_code == 0, done.output
+    panels = int(re.search(r"\((\d+) panels, 2 run\(s\)\)", done.stdout)[1])
+    assert panels >= 9  # return_mean and the other eval metrics, rates, size, loss, lag, beliefs
     from matplotlib.image import imread
 
     assert imread(out).shape[1] >= 1800  # three panels of 6 in at 120 dpi
 
     empty = tmp_path / "not-a-run"
     empty.mkdir()
-    bad = subprocess.run(
-        cli("plot", "--run-dir", str(empty)), capture_output=True, text=True, timeout=60
-    )
-    assert bad.returncode == 2 and "no recordings" in bad.stderr
+    bad = CliRunner().invoke(app, ["plot", "--run-dir", str(empty)])
+    assert bad.exit_code == 2 and "no recordings" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
 
 
-def test_dashboard_rejects_bad_options(tmp_path):
-    done = subprocess.run(
-        cli("dashboard", "--run-dir", str(tmp_path)), capture_output=True, text=True, timeout=60
-    )
-    assert done.returncode == 2 and "launch.json" in done.stderr
+def test_dashboard_and_watch_reject_bad_options(tmp_path):
+    for command in ("dashboard", "watch"):
+        done = CliRunner().invoke(app, [command, "--run-dir", str(tmp_path)])
+        assert done.exit_code == 2 and "launch.json" in done.stderr, done.output
+    done = CliRunner().invoke(app, ["dashboard", "--connect", "tcp/127.0.0.1:1", "--run", "a/b"])
+    assert done.exit_code == 2 and "--run" in done.stderr
