@@ -182,6 +182,12 @@ def launch(
         bool,
         typer.Option("--secure", help="mTLS + passwords with certificates made in <run>/secrets"),
     ] = False,
+    dashboard: Annotated[
+        bool, typer.Option("--dashboard", help="also serve the live web dashboard")
+    ] = False,
+    dashboard_port: Annotated[
+        int, typer.Option("--dashboard-port", min=1, max=65535, help="its port")
+    ] = 8050,
 ) -> None:
     """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
     import time
@@ -218,7 +224,15 @@ def launch(
         steps = cfg.learner.total_steps
     num_actors = cfg.actor.num_actors if resume else actors
     raise typer.Exit(
-        run_launch(cfg, run_dir, num_actors, steps=steps, minutes=minutes, resume=resume)
+        run_launch(
+            cfg,
+            run_dir,
+            num_actors,
+            steps=steps,
+            minutes=minutes,
+            resume=resume,
+            dashboard_port=dashboard_port if dashboard else None,
+        )
     )
 
 

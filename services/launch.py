@@ -506,8 +506,11 @@ def launch(
     minutes: float | None = None,
     live: bool | None = None,
     resume: bool = False,
+    dashboard_port: int | None = None,
 ) -> int:
     """Run the whole topology; returns the process exit code.
+
+    `dashboard_port` set: also serve the run's web dashboard on that loopback port.
 
     Holds the run folder's lock (`services.runlock`) for the whole run: a second launcher on
     the same folder exits 2 naming this one's pid.
@@ -531,6 +534,11 @@ def launch(
         return 2
     os.environ[GENERATION_ENV] = str(generation)
     try:
-        return Launcher(cfg, run_dir, num_actors, budget, live).run()
+        launcher = Launcher(cfg, run_dir, num_actors, budget, live)
+        if dashboard_port is not None:
+            from services.dashboard.server import start_for_launch
+
+            start_for_launch(launcher.endpoint, cfg.name, run_dir, dashboard_port)
+        return launcher.run()
     finally:
         lock.release()

@@ -205,3 +205,22 @@ def dashboard_command(
     print(f"dashboard at {dashboard.url}", flush=True)
     dashboard.run()
     return 0
+
+
+def start_for_launch(endpoint: str, run: str, run_dir: Path, port: int) -> str | None:
+    """`launch --dashboard`: serve the run's dashboard from a thread of the launcher.
+
+    Returns the URL, or None after printing why not (a dashboard that cannot start must not
+    stop the run).
+    """
+    from services.monitor.sources import TargetError
+
+    try:
+        _check_port("127.0.0.1", port)
+        dashboard = Dashboard(Target([endpoint], run, run_dir), "127.0.0.1", port)
+        dashboard.start_thread()
+    except (TargetError, RuntimeError) as err:
+        print(f"[launch] no dashboard: {err}", file=sys.stderr, flush=True)
+        return None
+    print(f"[launch] dashboard at {dashboard.url}", file=sys.stderr, flush=True)
+    return dashboard.url
