@@ -282,6 +282,8 @@ class DenialLog:
 
     def feed(self, line: str) -> None:
         """Read one Zenoh log line (public for tests of the parser)."""
+        if "Using cached result" in line and " is authorized " in line:
+            return  # the common line (one per allowed message): no regex for it
         text = _ANSI.sub("", line).rstrip("\n")
         if ACL_TARGET not in text:
             if text.strip():

@@ -96,13 +96,21 @@ class Router:
 
     A secured router declares `alive/router/0` and publishes its stats every second on
     `stats/router/0`; with access control on they hold the count of what Zenoh refused
-    (`adfq.access.DenialLog`) as `denied` and `denied_by`.
+    (`adfq.access.DenialLog`) as `denied` and `denied_by` (`count_denials=False`: rules
+    without counting, for benchmarks).
 
     Raises:
         ValueError: bad endpoints or missing credential files.
     """
 
-    def __init__(self, cfg, endpoints: list[str], connect: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        cfg,
+        endpoints: list[str],
+        connect: list[str] | None = None,
+        *,
+        count_denials: bool = True,
+    ) -> None:
         from adfq.access import DenialLog, session_security
         from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
 
@@ -111,7 +119,8 @@ class Router:
             cfg.transport, cfg.name, cfg.actor.num_actors, ROUTER, router=True
         )
         self.secured = security is not None
-        self.denials = DenialLog() if security is not None and security.acl else None
+        counted = count_denials and security is not None and security.acl is not None
+        self.denials = DenialLog() if counted else None
         if self.denials is not None:
             self.denials.start()
         self.session = open_session(
