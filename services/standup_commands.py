@@ -30,6 +30,7 @@ def fit(
     forward: int = 8,
     backward: int = 8,
     follow: float = 0.5,
+    moves: int = MOVES_PER_FALL,
 ) -> dict[str, Any]:
     """Collect ≥ ``samples`` poses, fit ``forward`` + ``backward`` clusters, fix them up, save.
 
@@ -42,15 +43,15 @@ def fit(
     from envs.standup.clusters import SCHEMA_VERSION, fit_clusters, save_cluster_poses
     from envs.standup.fitting import PoseChecker, collect_random_motion, fix_up
 
-    if samples < 1 or forward < 1 or backward < 1:
-        raise ValueError("samples, forward and backward must be >= 1")
+    if min(samples, forward, backward, moves) < 1:
+        raise ValueError("samples, forward, backward and moves must be >= 1")
     if not 0.0 <= follow <= 1.0:
         raise ValueError(f"follow: must be in [0, 1] (got {follow})")
-    falls = max(2, math.ceil(samples / (MOVES_PER_FALL + 1)))
+    falls = max(2, math.ceil(samples / (moves + 1)))
     checker = PoseChecker()
     try:
         u = collect_random_motion(
-            falls, seed=seed, follow_probability=follow, moves=MOVES_PER_FALL, checker=checker
+            falls, seed=seed, follow_probability=follow, moves=moves, checker=checker
         )
         poses, report = fix_up(fit_clusters(u, forward, backward, seed=seed), u, checker)
     finally:
@@ -62,7 +63,7 @@ def fit(
         "collection": "random limb motions (thesis 3.6.2) and manual-motion moves",
         "seed": seed,
         "falls": falls,
-        "moves_per_fall": MOVES_PER_FALL,
+        "moves_per_fall": moves,
         "follow_probability": follow,
         "poses_collected": len(u),
         "n_forward": forward,
@@ -99,10 +100,11 @@ def fit_clusters_command(
     follow: Annotated[
         float, typer.Option("--follow", help="share of moves that follow the manual motion")
     ] = 0.5,
+    moves: Annotated[int, typer.Option("--moves", min=1, help="moves per fall")] = MOVES_PER_FALL,
 ) -> None:
     """Fit the representative poses (thesis 3.2, 3.6.2) and save them as a versioned artifact."""
     try:
-        meta = fit(out, seed, samples, forward, backward, follow)
+        meta = fit(out, seed, samples, forward, backward, follow, moves)
     except ValueError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from err

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
+import json
 
 import numpy as np
 import pytest
@@ -74,22 +73,20 @@ def test_random_limb_goal_moves_one_limb_within_the_limits():
 
 def test_fit_clusters_cli_writes_a_loadable_artifact(tmp_path):
     pytest.importorskip("sklearn")
-    out = tmp_path / "clusters.json"
-    args = ["--out", str(out), "--samples", "30", "--forward", "2", "--backward", "2"]
-    done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "standup", "fit-clusters", *args],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert "2 + 2 clusters" in done.stdout
-    poses = load_cluster_poses(out)
-    assert [k.name for k in poses] == ["F0", "F1", "B0", "B1", "stand"]
     from typer.testing import CliRunner
 
     from services.cli import app
 
+    out = tmp_path / "clusters.json"
+    args = ["--out", str(out), "--samples", "10", "--moves", "4", "--forward", "2"]
+    done = CliRunner().invoke(app, ["standup", "fit-clusters", *args, "--backward", "2"])
+    assert done.exit_code == 0, done.output
+    assert "2 + 2 clusters" in done.output
+    poses = load_cluster_poses(out)
+    assert [k.name for k in poses] == ["F0", "F1", "B0", "B1", "stand"]
+    assert all(k.pitch >= 0 for k in poses[:2]) and all(k.pitch < 0 for k in poses[2:4])
+    meta = json.loads(out.read_text())["meta"]
+    assert meta["schema_version"] == 1 and meta["moves_per_fall"] == 4
     bad = CliRunner().invoke(
         app, ["standup", "fit-clusters", "--out", str(tmp_path / "x.json"), "--follow", "2"]
     )
