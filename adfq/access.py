@@ -208,6 +208,10 @@ def _existing(field: str, pattern: str, who: str) -> str:
 # --- counting refusals -------------------------------------------------------------------------
 
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
+TLS_TARGET = "zenoh_link_tls::unicast"
+"""Warns of refused TLS handshakes ("peer sent no certificates", "invalid peer certificate")."""
+ACCEPT_TARGET = "zenoh_transport::unicast::establishment::accept"
+"""Debug lines of accepted and refused sessions ("UsrPwd extension - ... Invalid password")."""
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _HEADER = re.compile(r"ACL \((ingress|egress)\): caching permissions for `([^`]*)`")
@@ -220,15 +224,17 @@ _NAMES = re.compile(r"(?:CertCommonName|Username)\(([^)]*)\)")
 
 
 class DenialLog:
-    """Counts the messages Zenoh's access control refused in this process, by who and what.
+    """Counts what Zenoh refused in this process: messages by who and what, and connections.
 
     Zenoh drops a refused message silently and counts nothing; it only writes a trace line
-    per decision (target `ACL_TARGET`) to file descriptor 1. `start` sends that descriptor
-    into a pipe read by a thread (Python's `sys.stdout` moves to a copy of the old one, so
-    prints still reach the terminal) and turns on those trace lines only. When Zenoh first
-    maps a key it logs every permission for it in a block; those lines are not decisions
-    and are skipped. Each refusal is logged (the first of each kind as a warning) and
-    counted in `counts` as `"<identity> <action> (<flow>) <key>"`.
+    per access-control decision (target `ACL_TARGET`), and a log line per refused TLS
+    handshake (`TLS_TARGET`) or password (`ACCEPT_TARGET`), to file descriptor 1. `start`
+    sends that descriptor into a pipe read by a thread (Python's `sys.stdout` moves to a
+    copy of the old one, so prints still reach the terminal) and turns on those lines only.
+    When Zenoh first maps a key it logs every permission for it in a block; those lines are
+    not decisions and are skipped. Each refusal is logged (the first of each kind as a
+    warning) and counted: messages in `counts` as `"<identity> <action> (<flow>) <key>"`,
+    connections in `connections` by Zenoh's reason.
 
     Args:
         on_denial: called with each refusal's text (e.g. to publish stats at once).
@@ -236,6 +242,7 @@ class DenialLog:
 
     def __init__(self, on_denial: Callable[[str], None] | None = None) -> None:
         self.counts: Counter[str] = Counter()
+        self.connections: Counter[str] = Counter()
         self._names: dict[str, str] = {}
         self._block: dict[str, tuple[str, str]] = {}
         self._lock = threading.Lock()
@@ -251,6 +258,10 @@ class DenialLog:
         with self._lock:
             return dict(self.counts)
 
+    def refused_connections(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.connections)
+
     def start(self) -> None:
         """Capture Zenoh's log; call once per process, before opening the secured session."""
         import zenoh
@@ -264,7 +275,8 @@ class DenialLog:
         os.close(write_fd)
         sys.stdout = os.fdopen(saved, "w", buffering=1)
         before = os.environ.get("RUST_LOG")
-        os.environ["RUST_LOG"] = f"{before or 'error'},{ACL_TARGET}=trace"
+        targets = f"{ACL_TARGET}=trace,{TLS_TARGET}=warn,{ACCEPT_TARGET}=debug"
+        os.environ["RUST_LOG"] = f"{before or 'error'},{targets}"
         zenoh.try_init_log_from_env()
         if before is None:  # children (services) must not inherit the trace setting
             del os.environ["RUST_LOG"]
@@ -286,8 +298,7 @@ class DenialLog:
             return  # the common line (one per allowed message): no regex for it
         text = _ANSI.sub("", line).rstrip("\n")
         if ACL_TARGET not in text:
-            if text.strip():
-                print(text, file=sys.stderr)
+            self._connection(text)
             return
         thread = _THREAD.search(text)
         tid = thread.group(1) if thread else ""
@@ -317,3 +328,21 @@ class DenialLog:
         (log.warning if first else log.info)("access control refused: %s", what)
         if self._on_denial is not None:
             self._on_denial(what)
+
+    def _connection(self, text: str) -> None:
+        """Count a refused connection; pass every other non-ACL line on to stderr."""
+        reason = None
+        if TLS_TARGET in text and " WARN " in text:
+            reason = "tls: " + text.split(f"{TLS_TARGET}: ", 1)[-1].split(". Hint", 1)[0]
+        elif ACCEPT_TARGET in text and "UsrPwd extension" in text:
+            reason = "auth: " + text.split("UsrPwd extension - ", 1)[-1].split(" at /", 1)[0]
+        elif ACCEPT_TARGET in text:
+            return  # sessions accepted: not news
+        if reason is None:
+            if text.strip():
+                print(text, file=sys.stderr)
+            return
+        with self._lock:
+            self.connections[reason] += 1
+            first = self.connections[reason] == 1
+        (log.warning if first else log.info)("connection refused: %s", reason)

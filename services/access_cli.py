@@ -96,7 +96,8 @@ class Router:
 
     A secured router declares `alive/router/0` and publishes its stats every second on
     `stats/router/0`; with access control on they hold the count of what Zenoh refused
-    (`adfq.access.DenialLog`) as `denied` and `denied_by` (`count_denials=False`: rules
+    (`adfq.access.DenialLog`) as `denied` and `denied_by`, and of the connections it
+    refused as `refused_connections` and `refused_connections_by` (`count_denials=False`: rules
     without counting, for benchmarks).
 
     Raises:
@@ -143,7 +144,13 @@ class Router:
         while not self._stop.wait(1.0):
             values: dict = {"secured": self.secured}
             if self.denials is not None:
-                values.update(denied=self.denials.total, denied_by=self.denials.snapshot())
+                refused = self.denials.refused_connections()
+                values.update(
+                    denied=self.denials.total,
+                    denied_by=self.denials.snapshot(),
+                    refused_connections=sum(refused.values()),
+                    refused_connections_by=refused,
+                )
             msg = wire.Stats("router", "0", time.time_ns(), values)
             try:
                 self._declared[1].put(wire.encode(msg, self.run))

@@ -17,6 +17,7 @@ from cryptography.x509.oid import NameOID
 
 from adfq import access, transport, wire
 from adfq.access import DenialLog, acl_rules, session_security
+from adfq.certs import make_secrets
 from adfq.config import load_config
 from adfq.transport import Keys, Security
 from services.access_cli import secrets_overrides
@@ -122,15 +123,20 @@ def test_plain_tcp_endpoint_is_refused_when_tls_is_on(secrets):
         transport.zenoh_config("client", connect=["tcp/127.0.0.1:7447"], security=security)
 
 
-def test_strangers_cannot_connect_and_the_run_does_not_notice(secrets, router):
+def test_strangers_cannot_connect_and_the_run_does_not_notice(secrets, router, tmp_path):
+    other_ca = make_secrets(tmp_path / "other", ["learner"], passwords=False)
     replay = _connect("replay", secrets, router)
     learner = _connect("learner", secrets, router)
     try:
         inbox = transport.subscribe(replay, KEYS.weights)
+        stats = transport.subscribe(replay, KEYS.stats("router", "0"), keep_latest=True)
         pub = transport.declare_publisher(learner, KEYS.weights, transport.WEIGHTS)
         assert transport.wait_for_subscribers(pub, timeout=10)
         strangers = {
-            "no client certificate": dict(cert=None, key=None),
+            "no client certificate": dict(cert=None, key=None, mtls=False),
+            "certificate of another CA": dict(
+                cert=str(other_ca.cert("learner")), key=str(other_ca.key("learner"))
+            ),
             "wrong password": dict(password="not-the-password"),
             "no password": dict(user=None),
         }
@@ -143,7 +149,19 @@ def test_strangers_cannot_connect_and_the_run_does_not_notice(secrets, router):
         pub.put(b"still-flowing")
         got = inbox.recv(timeout=10)
         assert got is not None and got.payload.to_bytes() == b"still-flowing"
+
+        def counted():
+            sample = stats.recv(timeout=2)
+            values = (
+                wire.decode(sample.payload.to_bytes(), wire.Stats, RUN).values if sample else {}
+            )
+            return values if values.get("refused_connections", 0) >= len(strangers) else None
+
+        reasons = " | ".join(_wait(counted, 15)["refused_connections_by"])
+        for expected in ("no certificates", "invalid peer certificate", "Invalid password"):
+            assert expected in reasons, reasons
         inbox.close()
+        stats.close()
         pub.undeclare()
     finally:
         learner.close()
@@ -196,7 +214,7 @@ def _wait(predicate, timeout: float):
         value = predicate()
         if value:
             return value
-    raise AssertionError(f"router never counted the refusals within {timeout} s")
+    raise AssertionError(f"the router's stats never showed the refusals within {timeout} s")
 
 
 def test_denial_log_skips_zenohs_permission_cache_blocks():
@@ -218,8 +236,21 @@ def test_denial_log_skips_zenohs_permission_cache_blocks():
         f"T ThreadId(07) {target}: {zid} on {subject} is unauthorized to Put (ingress) on "
         "adfq/acl/transitions/1",
     ]
+    lines += [
+        f"2026-12-16T12:35:15Z  WARN acc-0 ThreadId(06) {access.TLS_TARGET}: peer sent no "
+        "certificates. Hint: increase the "
+        "system open file limit.",
+        f"2026-12-16T12:35:16Z DEBUG acc-0 ThreadId(05) {access.ACCEPT_TARGET}: "
+        "UsrPwd extension - Recv OpenSyn. Invalid password. at /src/usrpwd.rs:400.",
+        f"2026-12-16T12:35:17Z DEBUG acc-0 ThreadId(05) {access.ACCEPT_TARGET}: "
+        "New transport link accepted from a1b2 to c3d4",
+    ]
     for line in lines:
         denials.feed(line + "\n")
+    assert denials.refused_connections() == {
+        "tls: peer sent no certificates": 1,
+        "auth: Recv OpenSyn. Invalid password.": 1,
+    }
     assert denials.snapshot() == {
         "actor-0 Put (ingress) adfq/acl/weights": 1,
         "actor-0 Put (ingress) adfq/acl/transitions/1": 1,
