@@ -7,7 +7,8 @@ total from its stats (``adfq/<run>/stats/replay/*``), not the learner's update c
 due, the newest weights version received is evaluated; versions superseded before that are
 counted (``skipped_versions``), and due points that passed during a long evaluation are
 counted too (``skipped_due``), so evaluation never queues up behind training. On a (re)start
-the first due point is the latest one already passed, evaluated once.
+the first due point is the latest one already passed, evaluated once; on stop at the end of
+the run's budget, the last due point is evaluated if still owed, as the inline trainer does.
 
 Each result goes out on ``metrics/eval`` and into the MCAP recording (``/metrics/eval``); the
 best by the protocol's headline metric is kept as ``checkpoints/best.safetensors`` (+ JSON).
@@ -29,6 +30,8 @@ from services.evaluator.best import BestCheckpoint, best_path
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
+FINAL_LISTEN_S = 1.5
+"""Seconds a stopping evaluator listens for the replay's last count (it reports every 1 s)."""
 SUMMARY_KEYS = ("version", "step", "return_mean", "return_std", "q_mean")
 """Result fields repeated in the stats as ``last_<key>``."""
 
@@ -82,6 +85,19 @@ class EvaluatorService:
             if self._weights is not None and self.schedule is not None:
                 if self.schedule.due(self.env_steps or 0):
                     self.evaluate_now()
+        self.final()
+        shell.publish_stats(self.stats())
+
+    def final(self, listen_s: float = FINAL_LISTEN_S) -> None:
+        """On stop: evaluate once more if the run's budget is spent and its last due point is
+        still owed (the inline trainer's evaluation at the end of the run)."""
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline:  # the replay's final count, the newest weights
+            self.poll(timeout=0.05)
+        steps = self.env_steps or 0
+        owed = self.schedule is not None and self.schedule.due(steps)
+        if owed and self._weights is not None and steps >= self.shell.cfg.learner.total_steps:
+            self.evaluate_now(stoppable=False)
 
     def poll(self, timeout: float) -> None:
         """Take the newest replay env-step count and the newest weights that arrived."""
@@ -117,8 +133,9 @@ class EvaluatorService:
             **{f"last_{k}": self.last.get(k) for k in SUMMARY_KEYS},
         }
 
-    def evaluate_now(self) -> None:
-        """Evaluate the newest weights at the current env step (due or not)."""
+    def evaluate_now(self, stoppable: bool = True) -> None:
+        """Evaluate the newest weights at the current env step (due or not); ``stoppable``:
+        give up between episodes once the service is asked to stop."""
         assert self._weights is not None and self.schedule is not None
         step = self.env_steps or 0
         self.schedule.taken(step)
@@ -129,7 +146,10 @@ class EvaluatorService:
         cpu = time.process_time()
         try:
             result = self.core.evaluate(
-                msg.state_dict, msg.version, step, should_stop=self.shell.stop.is_set
+                msg.state_dict,
+                msg.version,
+                step,
+                should_stop=self.shell.stop.is_set if stoppable else None,
             )
         except EvaluationStopped:
             return

@@ -224,3 +224,21 @@ def test_a_raising_env_is_reported_and_the_service_goes_on(tmp_path):
         thread.join(timeout=10)
         run.close()
     assert not best_path(tmp_path).exists()
+
+
+def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp_path):
+    """As inline: a run of 300 steps evaluated every 100 gets its evaluation at 300."""
+    run = _Run(tmp_path, _cfg("learner.total_steps=300"))
+    try:
+        run.step_to(0)
+        run.weights(1)
+        run.step_to(150)
+        assert run.service.evaluations == 1
+        run.weights(2)
+        run.inserted(300)
+        run.shell.stop.set()
+        run.service.run()  # stopped already: only the final listen and evaluation
+        assert run.service.evaluations == 2
+        assert (run.service.last["version"], run.service.last["step"]) == (2, 300)
+    finally:
+        run.close()
