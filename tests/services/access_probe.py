@@ -26,7 +26,10 @@ def main(secrets: str, ep: str, run: str) -> None:
     own = session_security(cfg.transport, run, 1, "actor-0")
     assert own is not None
     out = {}
-    strangers = {"no_certificate": dict(cert=None, key=None), "wrong_password": dict(password="x")}
+    strangers = {
+        "no_certificate": dict(cert=None, key=None, mtls=False),
+        "wrong_password": dict(password="x"),
+    }
     for what, change in strangers.items():
         try:
             security = Security(**{**own.__dict__, **change})

@@ -155,7 +155,8 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
             counted = denied.get(f"actor-0 Put (ingress) adfq/{run}/weights", 0) >= 1 and (
                 denied.get(f"actor-0 Put (ingress) adfq/{run}/transitions/1", 0) >= 1
             )
-            return counted and s["stats"]["replay/0"]["inserted"] > before and s
+            refused = s["stats"]["router/0"].get("refused_connections", 0) >= 2 if s else False
+            return counted and refused and s["stats"]["replay/0"]["inserted"] > before and s
 
         s = wait_for(refused_and_unnoticed, 60, "refusals counted while the run goes on", 1.0)
         assert s["stats"]["replay/0"]["gaps"] == 0 and s["stats"]["replay/0"]["rejected"] == 0
