@@ -316,6 +316,7 @@ def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
             120,
             "the actor to adopt some versions",
         )["version"]
+        before = _stats(state, "learner/0") or {}
         state = _kill_and_await_restart(run_dir, state, "learner/0", signal.SIGKILL, 40)
         log_path = run_dir / "logs" / "learner-0.log"
         wait_for(lambda: "versions continue above" in log_path.read_text(), 90, "the new learner")
@@ -327,6 +328,13 @@ def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
             "the actor to adopt the restarted learner's weights",
         )
         assert seen < VERSION_BLOCK
+        resumed = int(log_path.read_text().split("resumed at step ")[1].split(",")[0])
+        print(
+            f"\nkill -9 learner at step {before.get('step')} (version {before.get('version')}, "
+            f"actor at {seen}): resumed at step {resumed} from the first-update checkpoint "
+            f"(lost {before.get('step', 0) - resumed} updates), versions continue from "
+            f"{VERSION_BLOCK + 1}; the actor adopted them"
+        )
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 0
