@@ -13,6 +13,8 @@ exactly: mu*_b is the root of the strictly increasing function
 so, with the competing targets t_b' sorted in descending order, the active set
 is the top-k of them for the first k whose linear root mu_k is not below the
 (k+1)-th target (an interval search over the sorted targets, no iteration).
+The search runs for every component at once on [B, A, A+1] tensors of exact cumsums,
+in chunks of rows so that the cost per transition does not grow with B.
 
 `fast_adfq_update` is Fast ADFQ (Eq 4.31): the same IVW components mubar_b,
 varbar_b, weighted by c_b * nu_b instead of the peak heights k*_b.
@@ -51,9 +53,12 @@ Decisions on edge cases (not all are in the thesis):
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 
 __all__ = ["adfq_update", "adfq_mixture", "fast_adfq_update", "VAR_FLOOR", "TERMINAL_VAR"]
 
@@ -63,16 +68,43 @@ TERMINAL_VAR = 1e-3
 # below any configured floor so it never moves a mean where gamma^2 var' is representable.
 _MIN_INTERNAL_VAR = 1e-30
 _LOG_2PI = math.log(2.0 * math.pi)
+# Rows per chunk of the mixture: about this many entries of its [b, A, A+1] intermediates
+# (measured best of 2^13 .. 2^17 on a 2 MiB-L2 core, bench/adfq_update.py).
+_CHUNK_ELEMENTS = 1 << 16
 
 
-def _as_batch(x: float | torch.Tensor, batch: int, name: str, like: torch.Tensor) -> torch.Tensor:
-    """Broadcast a float or a [B] tensor to a float64 [B] tensor, raising on other shapes."""
-    t = torch.as_tensor(x, dtype=torch.float64, device=like.device)
-    if t.dim() == 0:
-        return t.expand(batch)
-    if t.shape != (batch,):
-        raise ValueError(f"{name}: expected a float or shape [{batch}], got {tuple(t.shape)}")
-    return t
+def _per_row(
+    x: float | torch.Tensor, batch: int, name: str, like: torch.Tensor
+) -> float | torch.Tensor:
+    """A float stays a float; a [B] tensor becomes float64 [B, 1]; other shapes raise."""
+    if not torch.is_tensor(x):
+        return float(x)
+    if x.dim() == 0:
+        return float(x)
+    if x.shape != (batch,):
+        raise ValueError(f"{name}: expected a float or shape [{batch}], got {tuple(x.shape)}")
+    return x.to(dtype=torch.float64, device=like.device)[:, None]
+
+
+class _Prepared(NamedTuple):
+    """Float64 quantities shared by both updates.
+
+    Per sample [B]: mu, s (prior var), r, obs_var (terminal_var + sigma_w^2), terminal.
+    Per next action [B, A], in descending order of the TD target when `sorted_by_target`:
+    t (r + gamma mu'), v (gamma^2 var'), varbar, mubar (Eq 4.26), logc (log c_b, Eq 4.25).
+    """
+
+    mu: torch.Tensor
+    s: torch.Tensor
+    r: torch.Tensor
+    obs_var: torch.Tensor | float
+    terminal: torch.Tensor
+    t: torch.Tensor
+    v: torch.Tensor
+    varbar: torch.Tensor
+    mubar: torch.Tensor
+    logc: torch.Tensor
+    order: torch.Tensor | None
 
 
 def _prepare(
@@ -85,12 +117,14 @@ def _prepare(
     terminal: torch.Tensor,
     noise_var: float | torch.Tensor,
     var_floor: float,
-) -> dict[str, torch.Tensor]:
-    """Validate shapes and build the float64 quantities shared by both updates.
+    terminal_var: float,
+    sort: bool,
+) -> _Prepared:
+    """Validate shapes and build the float64 quantities of `_Prepared`.
 
-    Returns a dict with, per sample [B] or per next action [B, A]:
-    mu, s (prior var), t (TD targets r + gamma mu'), v (gamma^2 var'), vw (v + sigma_w^2),
-    varbar, mubar (Eq 4.26), logc (log c_b, Eq 4.25), r, noise, terminal.
+    With `sort`, the per-action quantities come in descending order of t (the order the
+    mixture's interval search needs) and `order` holds the permutation; sorting t before the
+    derived terms are computed saves one gather per term.
     """
     if prior_mean.dim() != 1:
         raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
@@ -110,105 +144,115 @@ def _prepare(
         raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
 
     f64 = torch.float64
-    g = _as_batch(gamma, batch, "gamma", prior_mean)
-    noise = _as_batch(noise_var, batch, "noise_var", prior_mean).clamp_min(0.0)
+    g = _per_row(gamma, batch, "gamma", prior_mean)
+    noise = _per_row(noise_var, batch, "noise_var", prior_mean)
+    noise = noise.clamp_min(0.0) if torch.is_tensor(noise) else max(noise, 0.0)
     mu = prior_mean.to(f64)
     s = prior_var.to(f64).clamp_min(var_floor)
     r = reward.to(f64)
-    t = r[:, None] + g[:, None] * next_means.to(f64)
-    v = (g[:, None] ** 2 * next_vars.to(f64).clamp_min(var_floor)).clamp_min(_MIN_INTERNAL_VAR)
-    vw = v + noise[:, None]
-    varbar = s[:, None] * vw / (s[:, None] + vw)
-    mubar = varbar * (mu[:, None] / s[:, None] + t / vw)
-    joint = s[:, None] + vw
-    logc = -0.5 * (_LOG_2PI + torch.log(joint)) - 0.5 * (t - mu[:, None]) ** 2 / joint
-    return {
-        "mu": mu,
-        "s": s,
-        "t": t,
-        "v": v,
-        "vw": vw,
-        "varbar": varbar,
-        "mubar": mubar,
-        "logc": logc,
-        "r": r,
-        "noise": noise,
-        "terminal": terminal,
-    }
-
-
-def _terminal_posterior(
-    q: dict[str, torch.Tensor], terminal_var: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gaussian product of the prior with N(r, terminal_var + sigma_w^2): [B], [B]."""
-    obs_var = terminal_var + q["noise"]
-    var = q["s"] * obs_var / (q["s"] + obs_var)
-    mean = var * (q["mu"] / q["s"] + q["r"] / obs_var)
-    return mean, var
+    t = r[:, None] + g * next_means.to(f64)
+    nv = next_vars.to(f64)
+    order = None
+    if sort:
+        t, order = torch.sort(t, dim=1, descending=True)
+        nv = nv.gather(1, order)
+    v = (g * g * nv.clamp_min(var_floor)).clamp_min(_MIN_INTERNAL_VAR)
+    vw = v + noise
+    s_col, mu_col = s[:, None], mu[:, None]
+    joint = s_col + vw
+    varbar = s_col * vw / joint
+    mubar = varbar * (mu_col / s_col + t / vw)
+    logc = -0.5 * (_LOG_2PI + torch.log(joint)) - 0.5 * (t - mu_col).square() / joint
+    obs_var = terminal_var + (noise[:, 0] if torch.is_tensor(noise) else noise)
+    return _Prepared(mu, s, r, obs_var, terminal, t, v, varbar, mubar, logc, order)
 
 
 def _finish(
-    q: dict[str, torch.Tensor],
-    mean: torch.Tensor,
-    var: torch.Tensor,
-    terminal_var: float,
-    var_floor: float,
-    dtype: torch.dtype,
+    q: _Prepared, mean: torch.Tensor, var: torch.Tensor, var_floor: float, dtype: torch.dtype
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Put the terminal posterior where s' is terminal, floor the variance, cast to `dtype`."""
-    term_mean, term_var = _terminal_posterior(q, terminal_var)
-    mean = torch.where(q["terminal"], term_mean, mean)
-    var = torch.where(q["terminal"], term_var, var).clamp_min(var_floor)
+    """Put the terminal posterior where s' is terminal, floor the variance, cast to `dtype`.
+
+    The terminal posterior is the Gaussian product of the prior with N(r, terminal_var +
+    sigma_w^2).
+    """
+    term_var = q.s * q.obs_var / (q.s + q.obs_var)
+    term_mean = term_var * (q.mu / q.s + q.r / q.obs_var)
+    mean = torch.where(q.terminal, term_mean, mean)
+    var = torch.where(q.terminal, term_var, var).clamp_min(var_floor)
     return mean.to(dtype), var.to(dtype)
 
 
-def _others_index(num_actions: int, device: torch.device) -> torch.Tensor:
-    """[A, A-1] index table: row p lists the sorted positions other than p, in order."""
-    j = torch.arange(num_actions - 1, device=device)
-    p = torch.arange(num_actions, device=device)[:, None]
-    return j[None, :] + (j[None, :] >= p).long()
+@functools.lru_cache(maxsize=64)
+def _masks(
+    num_actions: int, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Constant masks over (component p, candidate c = 0 .. A) and (p, sorted position j).
 
-
-def _mixture(q: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The Gaussian mixture of Eq 4.20 in descending-target order.
-
-    Returns (mu_star [B, A], var_star [B, A], log_k [B, A]) where component p
-    belongs to the p-th largest TD target; log_k is the log peak height Eq 4.19.
+    Returns (keep [A, A+1] float64: 0 where c = p + 1, i.e. where position p itself would
+    enter the sums; is_self [A, A+1] bool: c = p; others [A, A-1] int64: row p lists the
+    positions other than p, in order).
     """
-    batch, num_actions = q["t"].shape
-    order = torch.argsort(q["t"], dim=1, descending=True)
-    t = q["t"].gather(1, order)
-    v = q["v"].gather(1, order)
-    mubar = q["mubar"].gather(1, order)
-    varbar = q["varbar"].gather(1, order)
-    logc = q["logc"].gather(1, order)
+    c = torch.arange(num_actions + 1, device=device)
+    p = torch.arange(num_actions, device=device)[:, None]
+    keep = (c != p + 1).to(torch.float64)
+    j = c[None, : num_actions - 1]
+    return keep, c == p, j + (j >= p).long()
 
-    if num_actions == 1:
-        return mubar, varbar, logc
 
-    idx = _others_index(num_actions, t.device)
-    t_o = t[:, idx]
-    v_o = v[:, idx]
-    zero = torch.zeros(batch, num_actions, 1, dtype=t.dtype, device=t.device)
-    prec_k = torch.cat([zero, torch.cumsum(1.0 / v_o, dim=2)], dim=2)
-    wsum_k = torch.cat([zero, torch.cumsum(t_o / v_o, dim=2)], dim=2)
-    prec_bar = (1.0 / varbar)[:, :, None]
-    mu_k = (mubar[:, :, None] * prec_bar + wsum_k) / (prec_bar + prec_k)
-    next_target = torch.cat([t_o, torch.full_like(zero, -math.inf)], dim=2)
-    consistent = mu_k >= next_target
-    k_star = torch.argmax(consistent.to(torch.int8), dim=2, keepdim=True)
-    mu_star = mu_k.gather(2, k_star).squeeze(2)
-    var_star = 1.0 / (prec_bar + prec_k.gather(2, k_star)).squeeze(2)
+def _mixture_rows(
+    t: torch.Tensor, v: torch.Tensor, mubar: torch.Tensor, varbar: torch.Tensor, logc: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The mixture of Eq 4.20 for rows of targets sorted in descending order (all [b, A]).
 
-    active = torch.arange(num_actions - 1, device=t.device)[None, None, :] < k_star
-    excess = torch.where(active, t_o - mu_star[:, :, None], torch.zeros_like(t_o))
-    penalty = 0.5 * (excess**2 / v_o).sum(dim=2)
+    Returns (mu_star, var_star, log_k), each [b, A]; log_k is the log peak height Eq 4.19.
+    Candidate c = 0 .. A of component p makes the sorted positions j < c other than p active;
+    its sums of 1 / v and t / v are exact cumsums over the sorted row with position p zeroed
+    (no subtraction), held in [b, A, A+1] intermediates. Candidate c = p repeats c = p + 1's
+    active set with the wrong next target, so it is never taken.
+    """
+    rows, num_actions = t.shape
+    keep, is_self, others = _masks(num_actions, t.device)
+    pair = F.pad(torch.stack((v.reciprocal(), t / v), dim=1), (1, 0))  # [b, 2, A+1]
+    sums = (pair[:, :, None] * keep).cumsum(dim=3)  # [b, 2, A, A+1]
+    prec_bar = varbar.reciprocal()
+    den = prec_bar[:, :, None] + sums[:, 0]
+    mu_c = ((mubar * prec_bar)[:, :, None] + sums[:, 1]) / den
+    next_target = torch.where(is_self, math.inf, F.pad(t, (0, 1), value=-math.inf)[:, None])
+    c_star = torch.argmax((mu_c >= next_target).to(torch.int8), dim=2, keepdim=True)
+    mu_star = mu_c.gather(2, c_star)
+    var_star = den.gather(2, c_star).squeeze(2).reciprocal()
+
+    # The active competitors: sorted positions j < c_star other than p (summed over the
+    # others only, in order, as the reduction order fixes the last bit).
+    active = torch.arange(num_actions, device=t.device) < c_star
+    excess_sq = (t[:, None] - mu_star).square() / v[:, None]
+    excess_sq = torch.where(active, excess_sq, 0.0).gather(2, others.expand(rows, -1, -1))
+    penalty = 0.5 * excess_sq.sum(dim=2)
+    mu_star = mu_star.squeeze(2)
     log_k = (
         logc
         + 0.5 * (torch.log(var_star) - torch.log(varbar))
-        - 0.5 * (mu_star - mubar) ** 2 / varbar
+        - 0.5 * (mu_star - mubar).square() / varbar
         - penalty
     )
+    return mu_star, var_star, log_k
+
+
+def _mixture(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`_mixture_rows` over the batch in chunks of about `_CHUNK_ELEMENTS` [A, A+1] entries.
+
+    Chunking keeps the [b, 2, A, A+1] intermediates in cache, so the cost per transition does
+    not rise with B. Returns (mu_star, var_star, log_k), [B, A], in descending-target order.
+    """
+    batch, num_actions = q.t.shape
+    if num_actions == 1:
+        return q.mubar, q.varbar, q.logc
+    rows = max(1, _CHUNK_ELEMENTS // (num_actions * (num_actions + 1)))
+    parts = (q.t, q.v, q.mubar, q.varbar, q.logc)
+    if batch <= rows:
+        return _mixture_rows(*parts)
+    chunks = [_mixture_rows(*(x[i : i + rows] for x in parts)) for i in range(0, batch, rows)]
+    mu_star, var_star, log_k = (torch.cat(c) for c in zip(*chunks, strict=True))
     return mu_star, var_star, log_k
 
 
@@ -218,7 +262,7 @@ def _moments(
     """Mean and variance of a Gaussian mixture with unnormalised log-weights: [B], [B]."""
     w = torch.softmax(log_w, dim=1)
     mean = (w * means).sum(dim=1)
-    var = (w * (variances + (means - mean[:, None]) ** 2)).sum(dim=1)
+    var = (w * (variances + (means - mean[:, None]).square())).sum(dim=1)
     return mean, var
 
 
@@ -242,11 +286,12 @@ def adfq_mixture(
     """
     terminal = torch.zeros(prior_mean.shape, dtype=torch.bool, device=prior_mean.device)
     q = _prepare(
-        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var, var_floor
-    )
-    order = torch.argsort(q["t"], dim=1, descending=True)
+        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
+        var_floor, TERMINAL_VAR, sort=True,
+    )  # fmt: skip
+    assert q.order is not None
     mu_star, var_star, log_k = _mixture(q)
-    inverse = torch.argsort(order, dim=1)
+    inverse = torch.argsort(q.order, dim=1)
     weight = torch.softmax(log_k, dim=1)
     return (
         mu_star.gather(1, inverse),
@@ -291,9 +336,10 @@ def adfq_update(
         ValueError: on a shape or dtype mismatch.
     """
     q = _prepare(
-        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var, var_floor
-    )
-    return _finish(q, *_moments(*_mixture(q)), terminal_var, var_floor, prior_mean.dtype)
+        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
+        var_floor, terminal_var, sort=True,
+    )  # fmt: skip
+    return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean.dtype)
 
 
 @torch.no_grad()
@@ -329,16 +375,17 @@ def fast_adfq_update(
     if not 0.0 <= eps <= 1.0:
         raise ValueError(f"eps: must be in [0, 1] (got {eps})")
     q = _prepare(
-        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var, var_floor
-    )
-    t = q["t"]
+        prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
+        var_floor, terminal_var, sort=False,
+    )  # fmt: skip
+    t = q.t
     if t.shape[1] > 1:
         top2 = torch.topk(t, 2, dim=1)
         best = top2.values[:, :1]
         second = top2.values[:, 1:]
         is_best = torch.zeros_like(t, dtype=torch.bool).scatter_(1, top2.indices[:, :1], True)
         threshold = torch.where(is_best, second, best)
-        small = q["mubar"] < threshold
+        small = q.mubar < threshold
         if eps > 0:
             log_nu = torch.where(small, math.log(eps), 0.0)
         else:
@@ -346,5 +393,5 @@ def fast_adfq_update(
             log_nu = torch.where(excluded, -math.inf, 0.0)
     else:
         log_nu = torch.zeros_like(t)
-    mean, var = _moments(q["mubar"], q["varbar"], q["logc"] + log_nu)
-    return _finish(q, mean, var, terminal_var, var_floor, prior_mean.dtype)
+    mean, var = _moments(q.mubar, q.varbar, q.logc + log_nu)
+    return _finish(q, mean, var, var_floor, prior_mean.dtype)

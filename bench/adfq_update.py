@@ -1,32 +1,43 @@
 """Benchmark: throughput of the batched ADFQ posterior (thesis Eq 4.16-4.22) on CPU.
 
-Measured side by side in one run, for B in {1, 64, 1024} transitions and
-A in {2, 12, 18} next actions:
-- `adfq_update` on the whole batch at once (what the tabular agents and the
-  Deep ADFQ loss do);
-- the same transitions as a Python loop of B calls of size 1 (a per-transition
-  implementation);
-- the DQN target r + gamma * max_b mu(s', b) on the same batch, the cost floor
-  of any Q-learning-style target.
-Prints transitions per second and the ratios in a rich table.
-Run: `.venv/bin/python bench/adfq_update.py [--threads N] [--min-time S]`.
+Measured side by side in one run, for B in {1, 64, 1024, 4096} transitions and A in {2, 12, 18}
+next actions, on the same random beliefs (variances 1e-4 ... 1e2, 5 % terminal):
+- `before`: `adfq_update` as it was before issue 10 (bench/_adfq_update_before.py, one
+  [B, A, A-1] pass over the whole batch);
+- `after`: `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows);
+- the DQN target r + gamma * max_b mu(s', b) on the same batch, the cost floor of any
+  Q-learning-style target.
+Both ADFQ versions are checked to give bit-identical results on every shape first.
+
+Timing: the calling thread's CPU time (`time.thread_time`), so that other processes on a shared
+machine slow the figures less than wall time would; rounds of before and after alternate and
+the best round of each counts. Prints transitions per second, ns per transition and the ratios
+in a rich table; `cost vs B=64` is after's ns per transition over its own at B = 64, same A.
+Run: `deploy/venv-run python bench/adfq_update.py [--threads N] [--min-time S]`.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from rich.console import Console
 from rich.table import Table
 
-from adfq.core import adfq_update
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-BATCHES = (1, 64, 1024)
+from _adfq_update_before import adfq_update as adfq_update_before  # noqa: E402
+
+from adfq.core import adfq_update  # noqa: E402
+
+BATCHES = (1, 64, 1024, 4096)
 ACTIONS = (2, 12, 18)
 GAMMA = 0.99
+ROUNDS = 5
 
 
 def _inputs(batch: int, actions: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -45,65 +56,76 @@ def _inputs(batch: int, actions: int, gen: torch.Generator) -> dict[str, torch.T
     }
 
 
-def _rate(fn: Callable[[], object], transitions: int, min_time: float) -> float:
-    """Transitions per second: best of 3 timed rounds, each repeating fn for >= min_time / 3."""
-    fn()  # warm-up (allocator, dispatch caches)
-    best = float("inf")
-    for _ in range(3):
-        reps, start = 0, time.perf_counter()
-        while True:
-            fn()
-            reps += 1
-            elapsed = time.perf_counter() - start
-            if elapsed >= min_time / 3:
-                break
-        best = min(best, elapsed / reps)
-    return transitions / best
+def _rates(fns: list[Callable[[], object]], transitions: int, min_time: float) -> list[float]:
+    """Transitions per CPU second of each fn: best of ROUNDS alternating rounds of >= min_time /
+    ROUNDS each."""
+    for fn in fns:
+        fn()  # warm-up (allocator, dispatch caches)
+    best = [float("inf")] * len(fns)
+    for _ in range(ROUNDS):
+        for i, fn in enumerate(fns):
+            reps, start = 0, time.thread_time()
+            while True:
+                fn()
+                reps += 1
+                elapsed = time.thread_time() - start
+                if elapsed >= min_time / ROUNDS:
+                    break
+            best[i] = min(best[i], elapsed / reps)
+    return [transitions / b for b in best]
 
 
 def main() -> None:
-    """Parse options, measure every shape, print the table."""
+    """Parse options, check and measure every shape, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--min-time", type=float, default=0.6, help="seconds per measurement")
+    parser.add_argument("--min-time", type=float, default=0.5, help="CPU seconds per measurement")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(0)
 
-    table = Table(title=f"adfq_update throughput (CPU, float64, {args.threads} thread(s))")
-    for col in ("B", "A", "batched tr/s", "loop tr/s", "DQN target tr/s"):
+    table = Table(title=f"adfq_update throughput (CPU time, float64, {args.threads} thread(s))")
+    for col in ("B", "A", "before tr/s", "after tr/s", "after / before", "after ns/tr"):
         table.add_column(col, justify="right")
-    table.add_column("batched / loop", justify="right")
-    table.add_column("DQN / batched", justify="right")
+    table.add_column("cost vs B=64", justify="right")
+    table.add_column("DQN target tr/s", justify="right")
+    cost_64: dict[int, float] = {}
     with torch.no_grad():
         for batch in BATCHES:
             for actions in ACTIONS:
                 x = _inputs(batch, actions, gen)
-                singles = [{k: v[i : i + 1] for k, v in x.items()} for i in range(batch)]
+                for old, new in zip(
+                    adfq_update_before(gamma=GAMMA, **x), adfq_update(gamma=GAMMA, **x), strict=True
+                ):
+                    if not torch.equal(old, new):
+                        raise SystemExit(f"B={batch} A={actions}: after differs from before")
 
-                def batched(x: dict[str, torch.Tensor] = x) -> object:
+                def before(x: dict[str, torch.Tensor] = x) -> object:
+                    return adfq_update_before(gamma=GAMMA, **x)
+
+                def after(x: dict[str, torch.Tensor] = x) -> object:
                     return adfq_update(gamma=GAMMA, **x)
-
-                def loop(singles: list[dict[str, torch.Tensor]] = singles) -> object:
-                    return [adfq_update(gamma=GAMMA, **s) for s in singles]
 
                 def dqn(x: dict[str, torch.Tensor] = x) -> object:
                     best = x["next_means"].max(dim=1).values
                     return x["reward"] + GAMMA * torch.where(x["terminal"], 0.0, best)
 
-                r_batched = _rate(batched, batch, args.min_time)
-                r_loop = _rate(loop, batch, args.min_time)
-                r_dqn = _rate(dqn, batch, args.min_time)
+                r_before, r_after, r_dqn = _rates([before, after, dqn], batch, args.min_time)
+                ns = 1e9 / r_after
+                if batch == 64:
+                    cost_64[actions] = ns
+                rel = f"{ns / cost_64[actions]:.2f}" if actions in cost_64 else "-"
                 table.add_row(
                     str(batch),
                     str(actions),
-                    f"{r_batched:,.0f}",
-                    f"{r_loop:,.0f}",
+                    f"{r_before:,.0f}",
+                    f"{r_after:,.0f}",
+                    f"{r_after / r_before:.2f}x",
+                    f"{ns:,.0f}",
+                    rel,
                     f"{r_dqn:,.0f}",
-                    f"{r_batched / r_loop:.1f}x",
-                    f"{r_dqn / r_batched:.1f}x",
                 )
-    Console().print(table)
+    Console(width=140).print(table)
 
 
 if __name__ == "__main__":

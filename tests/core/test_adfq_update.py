@@ -368,3 +368,30 @@ def test_zero_discount_and_tiny_next_variances_stay_finite():
         )  # fmt: skip
         assert math.isfinite(mean.item()) and var.item() >= VAR_FLOOR
         assert mean.item() == pytest.approx(2.0, abs=1e-6)  # the exact target r dominates
+
+
+def test_chunked_batch_is_bit_identical_to_one_pass(monkeypatch):
+    """Rows are independent: splitting the mixture into chunks must not move a single bit."""
+    import adfq.core as core
+
+    g = torch.Generator().manual_seed(11)
+    for num_actions in (2, 5, 18):
+        batch = 50
+        args = (
+            torch.randn(batch, dtype=F64, generator=g) * 10,
+            10 ** (torch.rand(batch, dtype=F64, generator=g) * 14 - 10),
+            torch.randn(batch, num_actions, dtype=F64, generator=g) * 10,
+            10 ** (torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 10),
+            torch.randn(batch, dtype=F64, generator=g),
+            torch.rand(batch, dtype=F64, generator=g),
+            torch.rand(batch, generator=g) < 0.2,
+            torch.rand(batch, dtype=F64, generator=g) * 1e-2,
+        )
+        whole = adfq_update(*args)
+        mixture = adfq_mixture(*args[:6], args[7])
+        monkeypatch.setattr(core, "_CHUNK_ELEMENTS", 3 * num_actions * (num_actions + 1))
+        for got, want in zip(adfq_update(*args), whole, strict=True):
+            assert torch.equal(got, want)
+        for got, want in zip(adfq_mixture(*args[:6], args[7]), mixture, strict=True):
+            assert torch.equal(got, want)
+        monkeypatch.undo()
