@@ -5,8 +5,11 @@ random actions in ``adfq/StandupPose-v0`` on one core and prints, per second of 
 CPU time (what one core delivers, even when other jobs share the machine) and per wall-clock
 second, the simulated seconds of the actions (a reset's 1.5 s fall costs time but is not
 counted) and the actions, next to the goal of >= 20 actions/s per core. Two configurations: the
-default (240 Hz physics, 1 s motion + 1 s settle, the thesis code's timing) and a fast one
-(120 Hz physics, 0.5 s settle).
+default (240 Hz physics, 1 s motion + 1 s settle, the thesis code's timing) and the one the
+``standup`` launch preset and ``reproduce standup`` use (120 Hz physics and commands, 1 s
+motion, 0.5 s settle; the same M_F / M_B outcomes). Physics is the cost (pybullet's
+stepSimulation is ~90 % of an action), so several envs per actor would not raise the rate per
+core; more actors (cores) do.
 
 Usage: ``OMP_NUM_THREADS=1 .venv/bin/python bench/standup_env.py [--actions 120]``
 """
@@ -18,15 +21,15 @@ import time
 
 import numpy as np
 
+from adfq.config import preset
 from envs.standup.env import StandupConfig, StandupPoseEnv, with_overrides
 from envs.standup.poses import M_B_ACTIONS, M_F_ACTIONS
 
 GOAL_ACTIONS_PER_S = 20.0
+PRESET_KWARGS = preset("standup").env.kwargs
 CONFIGS = {
     "default (240 Hz, 1 s + 1 s)": StandupConfig(),
-    "fast (120 Hz, 1 s + 0.5 s)": with_overrides(
-        dt=1.0 / 120.0, control_substeps=1, settle_time=0.5
-    ),
+    "preset standup (120 Hz, 1 s + 0.5 s)": with_overrides(**PRESET_KWARGS),
 }
 
 
@@ -66,16 +69,17 @@ def main() -> None:
     parser.add_argument("--actions", type=int, default=120, help="actions per measurement")
     args = parser.parse_args()
     print(f"goal: >= {GOAL_ACTIONS_PER_S:.0f} actions/s per core")
-    header = f"{'config':30s} {'policy':7s} {'act/s cpu':>10s} {'act/s wall':>10s}"
+    header = f"{'config':36s} {'policy':7s} {'act/s cpu':>10s} {'act/s wall':>10s}"
     print(header + f" {'sim-s/s cpu':>11s} {'sim-s/s wall':>12s}  episodes (stood up)")
     for name, config in CONFIGS.items():
         env = StandupPoseEnv(config=config)
         for policy in ("manual", "random"):
             r = run(env, args.actions, manual=policy == "manual")
             print(
-                f"{name:30s} {policy:7s} {r['actions_cpu']:10.1f} {r['actions_wall']:10.1f} "
+                f"{name:36s} {policy:7s} {r['actions_cpu']:10.1f} {r['actions_wall']:10.1f} "
                 f"{r['sim_cpu']:11.1f} {r['sim_wall']:12.1f}  "
-                f"{r['episodes']:.0f} ({r['successes']:.0f})"
+                f"{r['episodes']:.0f} ({r['successes']:.0f})  "
+                f"{r['actions_cpu'] / GOAL_ACTIONS_PER_S:.2f}x goal"
             )
         env.close()
 
