@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from adfq.recording import read_messages, recording_files
 from adfq.transport import free_port
 from services.cli import app
 
@@ -60,7 +61,7 @@ def chromium() -> tuple[str, str]:
 
 @dataclass
 class LiveRun:
-    """A running launch and its dashboard; `stop()` ends both (idempotent)."""
+    """A running launch serving its dashboard at `url`; `stop()` ends it (idempotent)."""
 
     run_dir: Path
     state: dict
@@ -70,30 +71,23 @@ class LiveRun:
 
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory):
-    """A running CartPole launch (1 actor) with its dashboard."""
+    """A running CartPole launch (1 actor) with its dashboard (`launch --dashboard`)."""
     root = tmp_path_factory.mktemp("dash")
     run_dir = root / "run"
     port = free_port()
     proc = start_launch(
         run_dir,
         *("--actors", "1", "--preset", "cartpole", "--minutes", "3"),
+        *("--dashboard", "--dashboard-port", str(port)),
         *FAST,
     )
-    dash: list[subprocess.Popen] = []
 
     def stop() -> None:
-        for server in dash:
-            server.send_signal(signal.SIGINT)
-            server.wait(timeout=20)
-        dash.clear()
         if proc.poll() is None:
             _stop_fast(proc, run_dir)
 
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
-        dash.append(
-            subprocess.Popen(cli("dashboard", "--run-dir", str(run_dir), "--port", str(port)))
-        )
         url = f"http://127.0.0.1:{port}/"
         wait_for(lambda: _get_json(url + "api/runs"), 60, "the dashboard to answer")
         yield LiveRun(run_dir, state, url, stop)
@@ -119,6 +113,17 @@ def _stop_fast(proc: subprocess.Popen, run_dir) -> None:
         return True
 
     wait_for(gone, 60, "the services to stop", interval=0.2)
+
+
+def _recorded_since(run_dir, age_s: float) -> int | None:
+    """The time (ns) of replay's oldest recorded stats if older than `age_s`, else None."""
+    times = [
+        t
+        for path in recording_files(run_dir / "recordings", "replay-0")
+        for _, t, _ in read_messages(path, topics={"/stats/replay/0"})
+    ]
+    oldest = min(times, default=None)
+    return oldest if oldest is not None and time.time_ns() - oldest > age_s * 1e9 else None
 
 
 def _get_json(url: str):
@@ -184,12 +189,17 @@ def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path
         wait_for(lambda: _points(driver, "actor_rate") > before, 10, "new points arriving")
         assert _row(driver, "actor/0") == {"alive": "true", "restarts": 0}
 
+        # Once replay's recording holds stats older than a live feed could bring (it flushes
+        # every 10 s), kill the actor; meanwhile a second dashboard starts and must get that
+        # history from the MCAP files.
+        recorded = wait_for(lambda: _recorded_since(run_dir, 5.0), 60, "recorded replay stats")
         os.kill(state["services"]["actor/0"]["pid"], signal.SIGKILL)
-        # Meanwhile a second dashboard starts; it must get the history from the MCAP files.
         late_port, started_ns = free_port(), time.time_ns()
+        late_log = open(tmp_path / "late-dashboard.log", "wb")  # noqa: SIM115
         late = subprocess.Popen(
             cli("dashboard", "--run-dir", str(run_dir), "--port", str(late_port)),
-            stdout=subprocess.DEVNULL,
+            stdout=late_log,
+            stderr=subprocess.STDOUT,
         )
         wait_for(
             lambda: _row(driver, "actor/0")["alive"] == "false",
@@ -220,14 +230,18 @@ def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path
 
         later = f"http://127.0.0.1:{late_port}/"
         body = wait_for(lambda: _get_json(later + "api/state"), 60, "the late dashboard")
-        oldest = min(p[5] for p in body["points"])
-        assert started_ns - oldest > 10e9, "no history older than the late dashboard"
+        replay_ns = [p[5] for p in body["points"] if p[1] == "replay_size"]
+        assert replay_ns and min(replay_ns) <= recorded < started_ns, (
+            f"the late dashboard lacks the recorded history ({len(replay_ns)} replay points); "
+            + (tmp_path / "late-dashboard.log").read_text()[-2000:]
+        )
         driver.get(later)
         wait_for(lambda: _points(driver, "actor_rate") > 10, 30, "history in the late page")
     finally:
         if late is not None:
             late.send_signal(signal.SIGINT)
             late.wait(timeout=20)
+            late_log.close()
         driver.quit()
 
 

@@ -114,7 +114,7 @@ function align(rowsPerSeries) {
 function options(chart, labels, width) {
   const time = chart.x === "time";
   return {
-    title: chart.title, width, height: 220,
+    title: chart.title, width, height: 200, legend: { live: false },
     scales: { x: { time } },
     series: [{}, ...labels.map((label, i) => ({
       label, stroke: COLORS[i % COLORS.length], width: 1.5, spanGaps: true,
@@ -170,7 +170,7 @@ function setServices(services) {
     row.dataset.restarts = String(s.restarts);
     const numbers = (view.shown[s.role] || Object.keys(s.stats).slice(0, 5))
       .map((k) => `${k} ${fmt(s.stats[k])}`).join(" · ");
-    const age = s.age_s === null ? "-" : `${fmt(s.age_s)} s ago`;
+    const age = s.age_s === null ? "-" : `${s.age_s.toFixed(1)} s ago`;
     row.innerHTML = `<td>${escapeHtml(s.name)}</td><td class="state">${state}</td>` +
       `<td>${s.restarts}</td><td>${age}</td><td>${escapeHtml(numbers)}</td>`;
     body.appendChild(row);
