@@ -142,7 +142,7 @@ def _driver(paths: tuple[str, str]):
     options.binary_location = paths[0]
     for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
         options.add_argument(arg)
-    options.add_argument("--window-size=1400,2000")
+    options.add_argument("--window-size=1400,1300")
     return webdriver.Chrome(service=Service(paths[1]), options=options)
 
 
