@@ -138,6 +138,7 @@ class EvaluatorService:
         give up between episodes once the service is asked to stop."""
         assert self._weights is not None and self.schedule is not None
         step = self.env_steps or 0
+        owed = (self.schedule.next_due, self.schedule.skipped)
         self.schedule.taken(step)
         data, self._weights = self._weights, None
         msg = self.shell.decode(data, wire.Weights, "weights")
@@ -151,7 +152,9 @@ class EvaluatorService:
                 step,
                 should_stop=self.shell.stop.is_set if stoppable else None,
             )
-        except EvaluationStopped:
+        except EvaluationStopped:  # still owed: the final evaluation may take it
+            self.schedule.next_due, self.schedule.skipped = owed
+            self._weights = self._weights or data
             return
         except Exception as err:  # a broken env or bad weights: report, keep serving
             self._failed(msg, step, err)

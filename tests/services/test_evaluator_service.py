@@ -235,8 +235,10 @@ def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp
         run.step_to(150)
         assert run.service.evaluations == 1
         run.weights(2)
-        run.inserted(300)
+        run.poll_until("300", lambda: run.inserted(300) or run.service.env_steps == 300)
         run.shell.stop.set()
+        run.service.evaluate_now()  # interrupted by the stop: nothing counted, still owed
+        assert run.service.evaluations == 1 and run.service.schedule.due(300)
         run.service.run()  # stopped already: only the final listen and evaluation
         assert run.service.evaluations == 2
         assert (run.service.last["version"], run.service.last["step"]) == (2, 300)
