@@ -114,7 +114,9 @@ def protocol_results(ctx: Any) -> dict[str, float | int | None]:
     agent = ctx.make_policy(eps, derive_seed(0, "standup", "policy"))
     trials = []
 
-    def policy(obs: np.ndarray, _step: int) -> int:
+    def policy(obs: np.ndarray, step: int) -> int:
+        if step == 0 and hasattr(agent, "reset"):
+            agent.reset(env)
         return int(agent.act(obs))
 
     try:
