@@ -194,11 +194,15 @@ class ADFQLoss(LossModule):
         return out
 
 
-def transition_tensordict(batch: dict[str, torch.Tensor]) -> TensorDict:
+def transition_tensordict(batch: dict[str, torch.Tensor] | TensorDictBase) -> TensorDictBase:
     """The TorchRL loss layout of a flat replay batch.
 
+    A TensorDict is already in that layout (the project's one batch type,
+    ``adfq.wire.TRANSITION_COLUMNS``, as the actor makes it and the replay samples it) and is
+    returned as it is.
+
     Args:
-        batch: ``observation`` [B, *obs], ``action`` [B], ``reward`` [B],
+        batch: a TensorDict, or a dict: ``observation`` [B, *obs], ``action`` [B], ``reward`` [B],
             ``next_observation`` [B, *obs], ``terminated`` [B] bool, and optionally
             ``truncated`` [B] bool and ``priority_weight`` [B].
 
@@ -209,6 +213,8 @@ def transition_tensordict(batch: dict[str, torch.Tensor]) -> TensorDict:
     Raises:
         KeyError: a required key is missing.
     """
+    if isinstance(batch, TensorDictBase):
+        return batch
     missing = [
         k
         for k in ("observation", "action", "reward", "next_observation", "terminated")
