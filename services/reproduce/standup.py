@@ -277,10 +277,13 @@ def _settings(steps: int, starts, sim: dict[str, Any], path: str, seeds: int) ->
     from services.reproduce.standup_agents import LearnerSettings
 
     sp = _spaces(path)
+    shown = Path(path).resolve()
+    if shown.is_relative_to(Path.cwd()):
+        shown = shown.relative_to(Path.cwd())
     learner = ", ".join(f"{k} = {v}" for k, v in asdict(LearnerSettings()).items())
     return "\n".join(
         [
-            f"- spaces: {path}: |S| = |A| = {sp.n_s} (clusters + the 12 key poses of M_F / "
+            f"- spaces: {shown}: |S| = |A| = {sp.n_s} (clusters + the 12 key poses of M_F / "
             f"M_B), |X| = |B| = {sp.n_x} (mirrors of the non-symmetric ones); non-LS(28) "
             f"{sp.n_s} x {sp.n_s}, non-LS(46) {sp.n_s + sp.n_x} x {sp.n_s + sp.n_x}, LS and ADFQ "
             f"{sp.n_s} x {sp.n_s + sp.n_x}",
