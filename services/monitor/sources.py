@@ -186,7 +186,9 @@ class ZenohFeed:
                 self._stop.wait(0.5)
 
     def close(self) -> None:
-        """Stop the thread, undeclare the subscribers and close the session."""
+        """Stop the thread, undeclare the subscribers and close the session (idempotent)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
