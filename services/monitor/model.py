@@ -18,7 +18,6 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -347,10 +346,6 @@ class Monitor:
             if not self.runs:
                 return None
             return max(self.runs.values(), key=_latest_ns).run
-
-    def iter_models(self) -> Iterator[RunModel]:
-        """The models (call with `lock` held)."""
-        return iter(list(self.runs.values()))
 
 
 def _latest_ns(model: RunModel) -> int:
