@@ -19,9 +19,9 @@ adds the protocol's name and headline.
 
 Registered: tracking (chapter 7, section 7.4.3 sets of ``envs.tracking.evaluation``),
 CartPole (section 5.4.1: episodes at epsilon = 0.05 with the Fig 5.6 overestimation inputs),
-Atari (section 5.4.2: ``evaluator.episodes`` episodes, epsilon from the config) and the
+Atari (section 5.4.2: ``evaluator.episodes`` episodes, epsilon from the config), the
 tabular Loop/Maze (Fig 4.8: semi-greedy epsilon = 0.05, episodes bounded by 1.5 x the
-optimal path).
+optimal path) and the stand-up envs (section 3.6.3, ``envs.standup.evaluation``).
 """
 
 from __future__ import annotations

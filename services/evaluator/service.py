@@ -33,7 +33,8 @@ from services.runtime import Endpoints, ServiceShell, run_service
 FINAL_LISTEN_S = 1.5
 """Seconds a stopping evaluator listens for the replay's last count (it reports every 1 s)."""
 SUMMARY_KEYS = ("version", "step", "return_mean", "return_std", "q_mean")
-"""Result fields repeated in the stats as ``last_<key>``."""
+"""Result fields repeated in the stats as ``last_<key>`` (with ``last_headline``, the name of
+the protocol's headline metric, and ``last_<headline>``, its value)."""
 
 
 def finite(result: dict[str, Any]) -> dict[str, Any]:
@@ -118,6 +119,8 @@ class EvaluatorService:
     def stats(self) -> dict[str, Any]:
         """The service's counters and the last result's summary."""
         schedule = self.schedule
+        headline = self.last.get("headline")
+        shown = SUMMARY_KEYS if headline is None else (*SUMMARY_KEYS, "headline", headline)
         return {
             "evaluations": self.evaluations,
             "eval_errors": self.eval_errors,
@@ -130,7 +133,7 @@ class EvaluatorService:
             "best_score": self.best.score,
             "last_error": self.last_error,
             "last_eval_cpu_s": self.eval_cpu_s,
-            **{f"last_{k}": self.last.get(k) for k in SUMMARY_KEYS},
+            **{f"last_{k}": self.last.get(k) for k in shown},
         }
 
     def evaluate_now(self, stoppable: bool = True) -> None:

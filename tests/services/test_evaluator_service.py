@@ -147,6 +147,7 @@ def test_newest_weights_when_due_skips_counted_and_best_kept(tmp_path):
         assert service.schedule.skipped == 2 and service.schedule.next_due == 500
         stats = service.stats()
         assert (stats["skipped_versions"], stats["skipped_due"], stats["eval_errors"]) == (2, 2, 0)
+        assert stats["last_headline"] == "return_mean" and stats["last_return_mean"] is not None
         published: list = []
         wait_for(
             lambda: published.extend(_decoded(run.results, run.cfg.name)) or len(published) >= 2,
