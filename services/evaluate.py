@@ -166,7 +166,10 @@ def evaluate_run(
     # A best checkpoint's step is the env step of its evaluation; a learner's is its updates.
     step = meta.get("step") if meta.get("schema") == BEST_SCHEMA else None
     torch.set_num_threads(1)
-    core = EvaluatorCore(cfg)
+    try:
+        core = EvaluatorCore(cfg)
+    except Exception as err:  # the env does not build here (a missing ROM, bad kwargs)
+        raise _fail(f"env {cfg.env.id}: does not build ({type(err).__name__}: {err})") from err
     cpu = time.process_time()
     try:
         result = core.evaluate(weights, meta.get("version", -1), step, episodes)
