@@ -166,8 +166,11 @@ class EvaluatorService:
         result = finite({**result, "learner_step": msg.learner_step, "cpu_s": self.eval_cpu_s})
         self.last = result
         self.evaluations += 1
-        if self.best.offer(result, msg.state_dict):
-            result["best"] = True
+        try:
+            if self.best.offer(result, msg.state_dict):
+                result["best"] = True
+        except OSError as err:  # a full or read-only disk must not stop the evaluations
+            self.shell.log.warning("best version not written: %s", err)
         self._publish(result)
         headline = result["headline"]
         self.shell.log.info(
