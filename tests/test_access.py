@@ -4,6 +4,7 @@ subprocess with mTLS + passwords + the run's ACL, and real Zenoh client sessions
 from __future__ import annotations
 
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -320,3 +321,24 @@ def test_server_only_tls_with_passwords_identifies_clients_by_username(secrets):
     )
     with pytest.raises(ValueError, match="tell identities apart"):
         session_security(no_auth.transport, RUN, 2, "router", router=True)
+
+
+def test_router_binds_loopback_unless_told_otherwise(secrets):
+    try:
+        with socket.socket() as probe:
+            probe.bind(("0.0.0.0", 7447))
+    except OSError:
+        pytest.skip("port 7447 is taken on this machine")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "router", "--secrets", str(secrets)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stderr.readline()
+        assert line.startswith("router listening on tls/127.0.0.1:7447 "), line
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+        proc.stderr.close()
