@@ -181,8 +181,8 @@ function setSummary() {
   const ev = view.lastEval;
   const metrics = Object.keys(ev).filter((k) => !["env_steps", "version", "time_ns"].includes(k));
   const shown = metrics.slice(0, 4).map((k) => `${k} ${fmt(ev[k])}`).join(", ");
-  const sorted = [...view.lags].sort((a, b) => a - b);
-  const lag = sorted.length ? ` · lag p50 ${fmt(sorted[Math.floor(sorted.length / 2)])} ms` : "";
+  const sorted = view.lags.slice(-100).sort((a, b) => a - b);
+  const lag = sorted.length ? ` · stats\u2192page lag ${Math.round(sorted[Math.floor(sorted.length / 2)])} ms` : "";
   document.getElementById("summary").textContent =
     `env steps ${view.envSteps}` + (shown ? ` · last eval (v${fmt(ev.version)}): ${shown}` : "") + lag;
 }
