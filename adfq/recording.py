@@ -424,7 +424,7 @@ def _describe(value: Any, limit: int = 120) -> str:
     if isinstance(value, wire.TransitionBatch):
         text = (
             f"actor={value.actor_id} seq={value.seq} v={value.weights_version} N={len(value)} "
-            f"obs{list(value.obs.shape[1:])} {value.obs.dtype}"
+            f"obs{list(value.data['observation'].shape[1:])} {value.data['observation'].dtype}"
         )
     elif isinstance(value, bytes):
         text = f"{len(value)} bytes"

@@ -6,7 +6,9 @@ fields); nothing is pickled. It carries the transitions (s, a, r, s') Deep ADFQ 
 (thesis ch. 5, Alg. 2), sampled mini-batches, priorities, network weights and JSON stats.
 
 A message kind is one `@message_kind` dataclass whose fields each declare a rule (`Meta`,
-`Array`, `Tensors`): that table is all the one codec knows of it. `decode` lets the safetensors
+`Array`, `Tensors`, `Rows`): that table is all the one codec knows of it. Transition batches
+travel as one TensorDict in the loss's layout (`TRANSITION_COLUMNS`), flattened into named
+arrays and decoded straight back into a TensorDict. `decode` lets the safetensors
 loader check the layout (sizes, offsets, dtypes) and then checks, once, what only this module
 knows: run, kind, fields, array names, dtypes, shapes, finite values, ranges; `encode` runs the
 same checks, so whatever encodes also decodes. Every problem raises `WireError`, whose `kind` (a
@@ -31,9 +33,11 @@ from adfq.rejects import RejectCounter as RejectCounter
 
 if TYPE_CHECKING:
     import torch
+    from tensordict import TensorDict
 
-SCHEMA_VERSION = 1
-"""Version of this wire format; a message with another version is rejected."""
+SCHEMA_VERSION = 2
+"""Version of this wire format; a message with another version is rejected (2: transition
+batches and sampled batches are TensorDicts in the loss layout, `TRANSITION_COLUMNS`)."""
 
 DEFAULT_MAX_BYTES = 64 * 1024 * 1024
 """Largest payload `decode` accepts unless told otherwise (64 MiB)."""
@@ -126,23 +130,31 @@ or nested objects of the same, at most 4 levels deep)."""
 
 @dataclass(frozen=True)
 class Array:
-    """A batch array, `[N]` or (`obs`) `[N, *obs_shape]`; a message's arrays share N >= 1.
+    """A batch array, `[N, *tail]` or (`obs`) `[N, *obs_shape]`; a message's arrays share N >= 1.
 
     Attributes:
-        dtypes: the dtypes allowed; `from_tensors` casts any other to the first.
-        key: its key in the project's batch dicts (`services/*/core.py`, `adfq.losses`).
+        dtypes: the dtypes allowed.
         obs: an observation; a message's observations share shape, dtype and `obs_shape`.
         nonneg: entries must be >= 0 (float arrays must always be finite).
+        tail: the shape of one entry (`(1,)` for TorchRL's `[N, 1]` rewards and flags).
     """
 
     dtypes: tuple[np.dtype, ...]
-    key: str | None = None
     obs: bool = False
     nonneg: bool = False
+    tail: tuple[int, ...] = ()
 
-    def cast(self, value: Any) -> np.ndarray:
-        arr = _to_numpy(value)
-        return arr if arr.dtype in self.dtypes else arr.astype(self.dtypes[0])
+
+@dataclass(frozen=True)
+class Rows:
+    """A TensorDict `[N]` whose flattened keys (`td.flatten_keys(".")`) are exactly `columns`.
+
+    On the wire each column is one safetensors array named by its flattened key; `decode`
+    checks them as `Array`s and hands back the nested TensorDict (`next.reward` ->
+    `td["next", "reward"]`), sharing memory with the decoded arrays.
+    """
+
+    columns: Mapping[str, Array]
 
 
 @dataclass(frozen=True)
@@ -150,7 +162,7 @@ class Tensors:
     """All of a message's arrays as a flat `name -> torch.Tensor` dict (non-empty, finite)."""
 
 
-def rule(spec: Meta | Array | Tensors, doc: str) -> Any:
+def rule(spec: Meta | Array | Tensors | Rows, doc: str) -> Any:
     """Declare a message field: its wire rule and a one-line doc (required, no default)."""
     return dataclasses.field(metadata={"wire": spec, "doc": doc})
 
@@ -160,6 +172,9 @@ class _Layout:
     meta: tuple[tuple[str, Meta], ...]
     arrays: tuple[tuple[str, Array], ...]
     tensors: str | None
+    rows: tuple[str, Rows] | None
+    columns: tuple[tuple[str, Array], ...]
+    """The arrays on the wire: the `Array` fields, or the columns of the `Rows` field."""
 
 
 _CLASSES: dict[str, type] = {}
@@ -179,10 +194,14 @@ def message_kind(cls: type[_T]) -> type[_T]:
         raise ValueError(f"message kind {made.KIND!r} is taken by {_CLASSES[made.KIND].__name__}")
     fields = dataclasses.fields(made)
     specs = [(f.name, f.metadata["wire"]) for f in fields]
+    arrays = tuple((n, s) for n, s in specs if isinstance(s, Array))
+    rows = next(((n, s) for n, s in specs if isinstance(s, Rows)), None)
     _LAYOUTS[made] = _Layout(
         meta=tuple((n, s) for n, s in specs if isinstance(s, Meta)),
-        arrays=tuple((n, s) for n, s in specs if isinstance(s, Array)),
+        arrays=arrays,
         tensors=next((n for n, s in specs if isinstance(s, Tensors)), None),
+        rows=rows,
+        columns=tuple(rows[1].columns.items()) if rows is not None else arrays,
     )
     _CLASSES[made.KIND] = made
     docs = "".join(f"\n        {f.name}: {f.metadata['doc']}" for f in fields)
@@ -192,20 +211,72 @@ def message_kind(cls: type[_T]) -> type[_T]:
 
 _F32, _I64, _BOOL = np.dtype(np.float32), np.dtype(np.int64), np.dtype(np.bool_)
 _OBS = (_F32, np.dtype(np.uint8))
-_TRANSITION = {
-    "obs": Array(_OBS, "observation", obs=True),
-    "action": Array((_I64,), "action", nonneg=True),
-    "reward": Array((_F32,), "reward"),
-    "next_obs": Array(_OBS, "next_observation", obs=True),
-    "terminated": Array((_BOOL,), "terminated"),
-    "truncated": Array((_BOOL,), "truncated"),
-}
+_FLAG = Array((_BOOL,), tail=(1,))
 _INDEX = Array((_I64,), nonneg=True)
-_IMPORTANCE = Array((_F32,), "priority_weight", nonneg=True)
-_VERSIONS = Array((_I64,), "weights_version", nonneg=True)
 
-TENSOR_KEYS = {name: spec.key for name, spec in _TRANSITION.items()}
-"""Wire array name -> key in the project's batch dicts (`services/*/core.py`, `adfq.losses`)."""
+TRANSITION_COLUMNS: dict[str, Array] = {
+    "observation": Array(_OBS, obs=True),
+    "action": _INDEX,
+    "next.observation": Array(_OBS, obs=True),
+    "next.reward": Array((_F32,), tail=(1,)),
+    "next.done": _FLAG,
+    "next.terminated": _FLAG,
+    "next.truncated": _FLAG,
+    "weights_version": Array((_I64,), nonneg=True),
+}
+"""The one transition layout, actor -> replay -> loss (TorchRL's, flattened keys): observations
+`[N, *obs_shape]` float32 or uint8, `action` `[N]` int64 >= 0, `next.reward` `[N, 1]` float32,
+`next.done` / `next.terminated` / `next.truncated` `[N, 1]` bool (done = terminated or
+truncated; only terminated stops the bootstrap), `weights_version` `[N]` int64, the version
+that chose each action."""
+
+def transition_rows(
+    observation: Any,
+    action: Any,
+    reward: Any,
+    next_observation: Any,
+    terminated: Any,
+    truncated: Any,
+    weights_version: Any,
+) -> TensorDict:
+    """A TensorDict `[N]` in the `TRANSITION_COLUMNS` layout from per-transition tensors.
+
+    Arguments are torch tensors or numpy arrays (`[N]` or `[N, 1]` for the reward and flags),
+    `weights_version` an int or `[N]`; `done` is `terminated | truncated`. Dtypes are kept, so
+    a wrong one still fails `encode`.
+    """
+    import torch
+    from tensordict import TensorDict
+
+    obs = torch.as_tensor(observation)
+    n = obs.shape[0]
+    term = torch.as_tensor(terminated).reshape(n, 1)
+    trunc = torch.as_tensor(truncated).reshape(n, 1)
+    version = torch.as_tensor(weights_version)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.as_tensor(action),
+            "next": {
+                "observation": torch.as_tensor(next_observation),
+                "reward": torch.as_tensor(reward).reshape(n, 1),
+                "done": term | trunc,
+                "terminated": term,
+                "truncated": trunc,
+            },
+            "weights_version": version.expand(n) if version.dim() == 0 else version,
+        },
+        batch_size=[n],
+    )
+
+
+SAMPLE_COLUMNS: dict[str, Array] = {
+    **TRANSITION_COLUMNS,
+    "priority_weight": Array((_F32,), nonneg=True),
+    "index": _INDEX,
+}
+"""A sampled batch: the transition layout plus `priority_weight` `[B]` float32 importance
+weights (1 if uniform) and `index` `[B]` int64 replay indices (TorchRL's sampled-batch keys)."""
 
 
 # --- messages -------------------------------------------------------------------------------------
@@ -220,57 +291,12 @@ class TransitionBatch:
     actor_id: str = rule(TEXT, "the actor that produced the batch")
     incarnation: str = rule(TEXT, "new at each actor (re)start, so replay tells one from losses")
     seq: int = rule(COUNT, "per-incarnation sequence number 0, 1, ...; gaps mean lost batches")
-    weights_version: int = rule(COUNT, "version of the network weights the actor acted with")
+    weights_version: int = rule(COUNT, "oldest weights version the actor acted with")
     env_id: str = rule(TEXT, "gymnasium id of the environment")
-    obs: np.ndarray = rule(_TRANSITION["obs"], "`[N, *obs_shape]` float32 or uint8")
-    action: np.ndarray = rule(_TRANSITION["action"], "`[N]` int64, >= 0")
-    reward: np.ndarray = rule(_TRANSITION["reward"], "`[N]` float32")
-    next_obs: np.ndarray = rule(_TRANSITION["next_obs"], "same shape and dtype as `obs`")
-    terminated: np.ndarray = rule(_TRANSITION["terminated"], "`[N]` bool, terminal: no bootstrap")
-    truncated: np.ndarray = rule(_TRANSITION["truncated"], "`[N]` bool, time limit: bootstrap")
+    data: TensorDict = rule(Rows(TRANSITION_COLUMNS), "`[N]` in `TRANSITION_COLUMNS` layout")
 
     def __len__(self) -> int:
-        return int(self.action.shape[0])
-
-    @classmethod
-    def from_tensors(
-        cls,
-        data: Mapping[str, Any],
-        *,
-        actor_id: str,
-        incarnation: str,
-        seq: int,
-        env_id: str,
-        weights_version: int | None = None,
-    ) -> TransitionBatch:
-        """Build a batch from the project's batch dict (as `services/actor` makes it).
-
-        `data` holds torch tensors or numpy arrays under the `TENSOR_KEYS` values (`observation`
-        [N, ...], `action` [N], ...), cast to the wire dtypes (non-uint8 observations to float32).
-        `weights_version` defaults to the oldest of `data["weights_version"]` [N] (lag is never
-        under-estimated), 0 if absent. Raises WireError if a key is missing (the rest is
-        validated when encoded).
-        """
-        if weights_version is None:
-            versions = data.get("weights_version")
-            weights_version = 0 if versions is None else int(_to_numpy(versions).min())
-        return cls(
-            actor_id=actor_id,
-            incarnation=incarnation,
-            seq=seq,
-            weights_version=weights_version,
-            env_id=env_id,
-            **_batch_arrays(cls, data),
-        )
-
-    def to_tensors(self) -> dict[str, torch.Tensor]:
-        """The batch dict of torch tensors (what `services/replay` stores): the arrays under
-        their `TENSOR_KEYS`, plus `weights_version` [N] int64."""
-        import torch
-
-        out = _batch_tensors(self)
-        out["weights_version"] = torch.full((len(self),), self.weights_version, dtype=torch.int64)
-        return out
+        return int(self.data.batch_size[0])
 
 
 @message_kind
@@ -285,39 +311,15 @@ class SampleRequest:
 
 @message_kind
 class SampleReply:
-    """A sampled batch from replay, with what the learner needs for priority updates."""
+    """A sampled batch from replay: what the loss reads, and the indices priorities go to."""
 
     KIND: ClassVar[str] = "sample_reply"
 
     request_id: int = rule(COUNT, "the `SampleRequest.request_id` answered")
-    obs: np.ndarray = rule(_TRANSITION["obs"], "as in `TransitionBatch`")
-    action: np.ndarray = rule(_TRANSITION["action"], "as in `TransitionBatch`")
-    reward: np.ndarray = rule(_TRANSITION["reward"], "as in `TransitionBatch`")
-    next_obs: np.ndarray = rule(_TRANSITION["next_obs"], "as in `TransitionBatch`")
-    terminated: np.ndarray = rule(_TRANSITION["terminated"], "as in `TransitionBatch`")
-    truncated: np.ndarray = rule(_TRANSITION["truncated"], "as in `TransitionBatch`")
-    index: np.ndarray = rule(_INDEX, "`[N]` int64 replay indices, sent back in a `PriorityUpdate`")
-    weights: np.ndarray = rule(_IMPORTANCE, "`[N]` float32 importance weights (1 if uniform), >= 0")
-    weights_version: np.ndarray = rule(_VERSIONS, "`[N]` int64 policy version of each transition")
+    data: TensorDict = rule(Rows(SAMPLE_COLUMNS), "`[B]` in `SAMPLE_COLUMNS` layout")
 
     def __len__(self) -> int:
-        return int(self.action.shape[0])
-
-    @classmethod
-    def from_tensors(cls, request_id: int, data: Mapping[str, Any], index: Any) -> SampleReply:
-        """Build a reply from a replay sample: `data` as `TransitionBatch.from_tensors` takes, plus
-        `weights_version` [N] and optionally `priority_weight` [N] (default all ones); `index`
-        [N] replay indices. Raises WireError if a key is missing."""
-        if "priority_weight" not in data and "action" in data:
-            data = {**data, "priority_weight": np.ones(len(data["action"]), np.float32)}
-        return cls(request_id=request_id, index=_INDEX.cast(index), **_batch_arrays(cls, data))
-
-    def to_tensors(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """The learner's batch dict (as `TransitionBatch.to_tensors`, plus `priority_weight`
-        [N] float32) and the replay indices `index` [N] int64, as torch tensors."""
-        import torch
-
-        return _batch_tensors(self), torch.from_numpy(self.index)
+        return int(self.data.batch_size[0])
 
 
 @message_kind
@@ -381,34 +383,31 @@ class Stats:
     values: dict[str, Any] = rule(JSON, "a JSON object (see `JSON`)")
 
 
-_Batches = TransitionBatch | SampleReply | PriorityUpdate
-Message = _Batches | SampleRequest | NotReady | InsertAck | Weights | Stats
+Message = (
+    TransitionBatch | SampleReply | PriorityUpdate | SampleRequest | NotReady | InsertAck | Weights
+) | Stats
 """Any message this module encodes."""
 
 M = TypeVar("M", bound=Message)
 
 
-def _to_numpy(value: Any) -> np.ndarray:
-    if hasattr(value, "detach"):  # a torch tensor; torch is not imported for numpy users
-        return value.detach().cpu().numpy()
-    return np.asarray(value)
+def _row_arrays(td: Any) -> dict[str, np.ndarray]:
+    """The numpy views of a TensorDict's flattened columns (shared memory, CPU)."""
+    from tensordict import TensorDictBase
+
+    if not isinstance(td, TensorDictBase):
+        raise WireError(Problem.DTYPE, f"batch is a {type(td).__name__}, not a TensorDict")
+    return {key: value.detach().cpu().numpy() for key, value in td.flatten_keys(".").items()}
 
 
-def _batch_arrays(cls: type, data: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """The arrays of `cls` that have a batch-dict key, from `data`, cast to the wire dtypes."""
-    specs = [(name, spec) for name, spec in _LAYOUTS[cls].arrays if spec.key is not None]
-    missing = [spec.key for _, spec in specs if spec.key not in data]
-    if missing:
-        raise WireError(Problem.MISSING, f"batch dict lacks {missing}")
-    return {name: spec.cast(data[spec.key]) for name, spec in specs}  # type: ignore[index]
-
-
-def _batch_tensors(msg: Any) -> dict[str, torch.Tensor]:
-    """The arrays of `msg` that have a batch-dict key, as torch tensors under that key."""
+def _rows(arrays: dict[str, np.ndarray]) -> TensorDict:
+    """The nested TensorDict `[N]` of decoded flat columns (no copy)."""
     import torch
+    from tensordict import TensorDict
 
-    layout = _LAYOUTS[type(msg)]
-    return {s.key: torch.from_numpy(getattr(msg, n)) for n, s in layout.arrays if s.key}
+    n = next(iter(arrays.values())).shape[0]
+    flat = {key: torch.from_numpy(value) for key, value in arrays.items()}
+    return TensorDict(flat, batch_size=[n]).unflatten_keys(".")
 
 
 # --- the codec ------------------------------------------------------------------------------------
@@ -424,15 +423,24 @@ def encode(msg: Message, run: str) -> bytes:
     layout = _LAYOUTS.get(type(msg))
     if layout is None:
         raise WireError(Problem.KIND, f"{type(msg).__name__} is not a wire message")
-    _validate(msg, layout, obs_shape=None)
+    for name, spec in layout.meta:
+        spec.check(name, getattr(msg, name))
     meta = {"schema": str(SCHEMA_VERSION), "kind": msg.KIND, "run": run}
     meta |= {name: spec.dump(getattr(msg, name)) for name, spec in layout.meta}
     if layout.tensors is not None:
         from safetensors.torch import save as save_torch
 
-        return save_torch(_unshared(getattr(msg, layout.tensors)), metadata=meta)
-    arrays = {name: np.ascontiguousarray(getattr(msg, name)) for name, _ in layout.arrays}
-    return _save_numpy(arrays, metadata=meta)
+        state_dict = getattr(msg, layout.tensors)
+        _check_tensors(state_dict)
+        return save_torch(_unshared(state_dict), metadata=meta)
+    if layout.rows is not None:
+        arrays = _row_arrays(getattr(msg, layout.rows[0]))
+        _check_names(arrays, layout.columns)
+    else:
+        arrays = {name: getattr(msg, name) for name, _ in layout.columns}
+    if arrays:
+        _check_arrays(arrays, layout.columns, None, None)
+    return _save_numpy({k: np.ascontiguousarray(v) for k, v in arrays.items()}, metadata=meta)
 
 
 def _unshared(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -456,6 +464,7 @@ def decode(
     *,
     max_bytes: int = ...,
     obs_shape: tuple[int, ...] | None = ...,
+    obs_dtype: np.dtype | None = ...,
 ) -> M: ...
 @overload
 def decode(
@@ -465,6 +474,7 @@ def decode(
     *,
     max_bytes: int = ...,
     obs_shape: tuple[int, ...] | None = ...,
+    obs_dtype: np.dtype | None = ...,
 ) -> Message: ...
 def decode(
     data: bytes | bytearray,
@@ -473,13 +483,17 @@ def decode(
     *,
     max_bytes: int = DEFAULT_MAX_BYTES,
     obs_shape: tuple[int, ...] | None = None,
+    obs_dtype: np.dtype | None = None,
 ) -> Message:
     """Decode and validate a message of (one of) the class(es) `expected` for run `run`.
+
+    This is the one place a batch is checked: what it returns is trusted downstream.
 
     Args:
         expected: a message class, or a tuple of them (`(SampleReply, NotReady)`).
         max_bytes: payloads longer than this are rejected before parsing.
         obs_shape: if given, the observations' shape `obs.shape[1:]` must equal it.
+        obs_dtype: if given, the observations' dtype must equal it.
 
     Raises:
         WireError: with `kind` saying what was wrong; nothing else is raised for any bytes.
@@ -498,20 +512,29 @@ def decode(
         if name not in meta:
             raise WireError(Problem.METADATA, f"metadata field {name!r} is missing")
         fields[name] = spec.load(name, meta[name])
+        spec.check(name, fields[name])
     if layout.tensors is None:
-        _check_names(header, [name for name, _ in layout.arrays])
+        _check_names(header, layout.columns)
+        _check_header_dtypes(header)
     try:  # the loader checks what it reads: header size, offsets, lengths, dtypes
         if layout.tensors is None:
-            fields |= _load_numpy(bytes(data))
+            arrays = _load_numpy(bytes(data))
         else:
             from safetensors.torch import load as load_torch
 
             fields[layout.tensors] = load_torch(bytes(data))
     except Exception as exc:
         raise WireError(Problem.MALFORMED, f"safetensors could not load the arrays: {exc}") from exc
-    msg = cls(**fields)
-    _validate(msg, layout, obs_shape)
-    return msg
+    if layout.tensors is not None:
+        _check_tensors(fields[layout.tensors])
+    elif layout.rows is not None:
+        _check_arrays(arrays, layout.columns, obs_shape, obs_dtype)
+        fields[layout.rows[0]] = _rows(arrays)
+    else:
+        if arrays:
+            _check_arrays(arrays, layout.columns, obs_shape, obs_dtype)
+        fields |= arrays
+    return cls(**fields)
 
 
 def _read_header(data: bytes | bytearray, max_bytes: int) -> tuple[dict[str, Any], dict[str, str]]:
@@ -540,14 +563,19 @@ def _read_header(data: bytes | bytearray, max_bytes: int) -> tuple[dict[str, Any
     return header, meta
 
 
-def _check_names(header: dict[str, Any], names: list[str]) -> None:
-    """The header holds exactly the kind's arrays, each in a dtype numpy can hold."""
-    missing = [name for name in names if name not in header]
+def _check_names(present: Mapping[str, Any], specs: tuple[tuple[str, Array], ...]) -> None:
+    """`present` holds exactly the kind's arrays (the header's entries, or a batch's columns)."""
+    names = [name for name, _ in specs]
+    missing = [name for name in names if name not in present]
     if missing:
         raise WireError(Problem.MISSING, f"arrays {missing} are missing")
-    extra = sorted(set(header) - set(names))
+    extra = sorted(set(present) - set(names))
     if extra:
         raise WireError(Problem.UNEXPECTED, f"arrays {extra} are not part of this message kind")
+
+
+def _check_header_dtypes(header: dict[str, Any]) -> None:
+    """Every array of the header is in a dtype numpy can hold."""
     odd = sorted(k for k, v in header.items() if isinstance(v, dict) and v.get("dtype") not in _NP)
     if odd:
         raise WireError(Problem.DTYPE, f"arrays {odd} have a dtype numpy cannot hold")
@@ -556,42 +584,36 @@ def _check_names(header: dict[str, Any], names: list[str]) -> None:
 # --- validation, the same on both sides of the wire -----------------------------------------------
 
 
-def _validate(msg: Any, layout: _Layout, obs_shape: tuple[int, ...] | None) -> None:
-    """Raise WireError unless every field of `msg` passes its rule."""
-    for name, spec in layout.meta:
-        spec.check(name, getattr(msg, name))
-    if layout.tensors is not None:
-        _check_tensors(getattr(msg, layout.tensors))
-    if layout.arrays:
-        _check_arrays(msg, layout.arrays, obs_shape)
-
-
 def _check_arrays(
-    msg: Any, specs: tuple[tuple[str, Array], ...], obs_shape: tuple[int, ...] | None
+    arrays: Mapping[str, Any],
+    specs: tuple[tuple[str, Array], ...],
+    obs_shape: tuple[int, ...] | None,
+    obs_dtype: np.dtype | None,
 ) -> None:
-    """Dtypes and ranks, one batch size N >= 1, observations alike, floats finite, ranges."""
-    arrays = {name: getattr(msg, name) for name, _ in specs}
+    """Dtypes and shapes, one batch size N >= 1, observations alike, floats finite, ranges."""
     for name, spec in specs:
         arr = arrays[name]
         if not isinstance(arr, np.ndarray) or arr.dtype not in spec.dtypes:
             got = arr.dtype if isinstance(arr, np.ndarray) else type(arr).__name__
             wanted = " or ".join(str(d) for d in spec.dtypes)
             raise WireError(Problem.DTYPE, f"{name} is {got}, expected a {wanted} array")
-        if arr.ndim < 2 if spec.obs else arr.ndim != 1:
-            rank = "[N, ...]" if spec.obs else "[N]"
+        if arr.ndim < 2 if spec.obs else arr.shape[1:] != spec.tail:
+            rank = "[N, ...]" if spec.obs else f"[N{''.join(f', {d}' for d in spec.tail)}]"
             raise WireError(Problem.SHAPE, f"{name} must be {rank} (got shape {arr.shape})")
     first, n = specs[0][0], arrays[specs[0][0]].shape[0]
-    for name, arr in arrays.items():
-        if arr.shape[0] != n:
-            raise WireError(Problem.SHAPE, f"{name} has batch size {arr.shape[0]}, {first} has {n}")
+    for name, _ in specs:
+        if arrays[name].shape[0] != n:
+            got = arrays[name].shape[0]
+            raise WireError(Problem.SHAPE, f"{name} has batch size {got}, {first} has {n}")
     if n == 0:
         raise WireError(Problem.SHAPE, "empty batch (N = 0)")
     observations = [(name, arrays[name]) for name, spec in specs if spec.obs]
     for name, arr in observations:  # alike, and as the reader expects
         ref = observations[0][1]
         shape = ref.shape[1:] if obs_shape is None else tuple(obs_shape)
-        if arr.shape[1:] != shape or arr.dtype != ref.dtype:
-            wanted = f"{shape} {ref.dtype} (as {observations[0][0]}, obs_shape {obs_shape})"
+        dtype = ref.dtype if obs_dtype is None else obs_dtype
+        if arr.shape[1:] != shape or arr.dtype != dtype:
+            wanted = f"{shape} {dtype} (as {observations[0][0]}, obs_shape {obs_shape})"
             raise WireError(Problem.SHAPE, f"{name} is {arr.shape[1:]} {arr.dtype}, not {wanted}")
     for name, spec in specs:
         if arrays[name].dtype.kind == "f" and not np.isfinite(arrays[name]).all():

@@ -60,6 +60,7 @@ from _dist_topology import (
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
+from tensordict import TensorDict
 
 from adfq import wire
 from adfq.config import RunConfig, dump_toml, load_config
@@ -171,54 +172,42 @@ def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float, encode: bool 
     steps0, clock = core.env_steps, _Clock()
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
-        message = core.step()
-        if encode and message is not None:
-            batch = wire.TransitionBatch.from_tensors(
-                message.data,
-                actor_id=str(actor_id),
-                incarnation="1",
-                seq=message.seq,
-                env_id=cfg.env.id,
-            )
+        batch = core.step()
+        if encode and batch is not None:
             wire.encode(batch, cfg.name)
     return clock.rate(core.env_steps - steps0)
 
 
-def cartpole_batch(seed: int = 0) -> dict[str, torch.Tensor]:
+def cartpole_batch(seed: int = 0) -> TensorDict:
     """One pre-built message of `BATCH` CartPole-shaped transitions ([50, 4] float32 obs)."""
     rng = np.random.default_rng(seed)
-    return {
-        "observation": torch.from_numpy(rng.normal(size=(BATCH, 4)).astype(np.float32)),
-        "action": torch.from_numpy(rng.integers(0, 2, BATCH).astype(np.int64)),
-        "reward": torch.ones(BATCH, dtype=torch.float32),
-        "next_observation": torch.from_numpy(rng.normal(size=(BATCH, 4)).astype(np.float32)),
-        "terminated": torch.from_numpy(rng.random(BATCH) < 0.05),
-        "truncated": torch.zeros(BATCH, dtype=torch.bool),
-        "weights_version": torch.zeros(BATCH, dtype=torch.int64),
-    }
-
-
-def encode_batch(data: dict[str, torch.Tensor], run: str, seq: int, env_id: str) -> bytes:
-    """`data` as the actor service encodes it for `transitions/<actor>`."""
-    batch = wire.TransitionBatch.from_tensors(
-        data, actor_id="bench", incarnation="1", seq=seq, env_id=env_id
+    return wire.transition_rows(
+        observation=rng.normal(size=(BATCH, 4)).astype(np.float32),
+        action=rng.integers(0, 2, BATCH).astype(np.int64),
+        reward=np.ones(BATCH, np.float32),
+        next_observation=rng.normal(size=(BATCH, 4)).astype(np.float32),
+        terminated=rng.random(BATCH) < 0.05,
+        truncated=np.zeros(BATCH, bool),
+        weights_version=np.zeros(BATCH, np.int64),
     )
-    return wire.encode(batch, run)
+
+
+def encode_batch(data: TensorDict, run: str, seq: int, env_id: str) -> bytes:
+    """`data` as the actor service encodes it for `transitions/<actor>`."""
+    return wire.encode(wire.TransitionBatch("bench", "1", seq, 0, env_id, data), run)
 
 
 def replay_add_rate(cfg: RunConfig, seconds: float, through_wire: bool) -> Rate:
     """Transitions/s of `ReplayCore.add` in-process (optionally encode -> decode first)."""
     core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
-    data = wire.TransitionBatch.from_tensors(
-        cartpole_batch(), actor_id="bench", incarnation="1", seq=0, env_id=cfg.env.id
-    ).to_tensors()
+    data = cartpole_batch()
     seq, clock = 0, _Clock()
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         if through_wire:
             raw = encode_batch(data, cfg.name, seq, cfg.env.id)
             batch = wire.decode(raw, wire.TransitionBatch, cfg.name)
-            core.add(batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq)
+            core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
         else:
             core.add(data, "bench", "1", seq)
         seq += 1
@@ -337,9 +326,7 @@ class Bench:
         publisher = declare_publisher(
             self.session, Keys(cfg.name).transitions("bench"), TRANSITIONS
         )
-        data = wire.TransitionBatch.from_tensors(
-            cartpole_batch(), actor_id="bench", incarnation="1", seq=0, env_id=cfg.env.id
-        ).to_tensors()
+        data = cartpole_batch()
         sent = [0]
 
         def publish(seconds: float) -> None:

@@ -29,20 +29,21 @@ def batch(seq: int, n: int = 4) -> wire.TransitionBatch:
         seq=seq,
         weights_version=seq // 2,
         env_id="adfq/Loop-v0",
-        obs=rng.standard_normal((n, 3)).astype(np.float32),
-        action=rng.integers(0, 2, n).astype(np.int64),
-        reward=rng.standard_normal(n).astype(np.float32),
-        next_obs=rng.standard_normal((n, 3)).astype(np.float32),
-        terminated=rng.random(n) < 0.5,
-        truncated=np.zeros(n, bool),
+        data=wire.transition_rows(
+            observation=rng.standard_normal((n, 3)).astype(np.float32),
+            action=rng.integers(0, 2, n).astype(np.int64),
+            reward=rng.standard_normal(n).astype(np.float32),
+            next_observation=rng.standard_normal((n, 3)).astype(np.float32),
+            terminated=rng.random(n) < 0.5,
+            truncated=np.zeros(n, bool),
+            weights_version=seq // 2,
+        ),
     )
 
 
 def same_batch(a: wire.TransitionBatch, b: wire.TransitionBatch) -> bool:
-    arrays = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
-    return (a.actor_id, a.seq, a.weights_version) == (b.actor_id, b.seq, b.weights_version) and all(
-        getattr(a, k).tobytes() == getattr(b, k).tobytes() for k in arrays
-    )
+    same = (a.actor_id, a.seq, a.weights_version) == (b.actor_id, b.seq, b.weights_version)
+    return same and (a.data == b.data).all()
 
 
 def test_round_trip_of_metrics_episodes_and_sampled_transitions(tmp_path: Path) -> None:

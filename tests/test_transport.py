@@ -36,12 +36,15 @@ def batch(seq: int, actor: str = "actor-0") -> wire.TransitionBatch:
         seq=seq,
         weights_version=0,
         env_id="adfq/Loop-v0",
-        obs=np.full((n, 2), seq, np.float32),
-        action=np.zeros(n, np.int64),
-        reward=np.ones(n, np.float32),
-        next_obs=np.full((n, 2), seq + 1, np.float32),
-        terminated=np.zeros(n, bool),
-        truncated=np.zeros(n, bool),
+        data=wire.transition_rows(
+            observation=np.full((n, 2), seq, np.float32),
+            action=np.zeros(n, np.int64),
+            reward=np.ones(n, np.float32),
+            next_observation=np.full((n, 2), seq + 1, np.float32),
+            terminated=np.zeros(n, bool),
+            truncated=np.zeros(n, bool),
+            weights_version=np.zeros(n, np.int64),
+        ),
     )
 
 
@@ -146,7 +149,7 @@ def test_pub_sub_delivers_wire_messages_in_order_with_their_qos(pair) -> None:
     assert all(s.congestion_control == zenoh.CongestionControl.BLOCK for s in got)
     decoded = [wire.decode(s.payload.to_bytes(), wire.TransitionBatch, RUN) for s in got]
     assert [m.seq for m in decoded] == list(range(50))
-    assert all(np.array_equal(m.obs, batch(m.seq).obs) for m in decoded)
+    assert all((m.data == batch(m.seq).data).all() for m in decoded)
     assert inbox.recv(timeout=0.01) is None  # closed
 
 
@@ -317,9 +320,10 @@ CHILD = textwrap.dedent(
     for seq in range(20):
         n = 3
         pub.put(wire.encode(wire.TransitionBatch(
-            "actor-7", "child", seq, 1, "adfq/Loop-v0",
+            "actor-7", "child", seq, 1, "adfq/Loop-v0", wire.transition_rows(
             np.full((n, 2), seq, np.float32), np.zeros(n, np.int64), np.ones(n, np.float32),
-            np.zeros((n, 2), np.float32), np.zeros(n, bool), np.zeros(n, bool)), run))
+            np.zeros((n, 2), np.float32), np.zeros(n, bool), np.zeros(n, bool),
+            np.ones(n, np.int64))), run))
     print("sent", flush=True)
     time.sleep(120)
     """

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from safetensors.numpy import save as save_numpy
 from safetensors.torch import save as save_torch
+from tensordict import TensorDict
 
 from adfq import wire
 from adfq.wire import (
@@ -37,7 +38,8 @@ from adfq.wire import (
 RUN = "test-run"
 
 
-def transitions(n: int = 5, obs_shape: tuple[int, ...] = (4,), uint8: bool = False, seed: int = 0):
+def rows(n: int = 5, obs_shape: tuple[int, ...] = (4,), uint8: bool = False, seed: int = 0):
+    """A TensorDict [n] in the transition layout (`wire.TRANSITION_COLUMNS`)."""
     rng = np.random.default_rng(seed)
     if uint8:
         obs = rng.integers(0, 256, size=(n, *obs_shape), dtype=np.uint8)
@@ -45,36 +47,42 @@ def transitions(n: int = 5, obs_shape: tuple[int, ...] = (4,), uint8: bool = Fal
     else:
         obs = rng.standard_normal((n, *obs_shape)).astype(np.float32)
         next_obs = rng.standard_normal((n, *obs_shape)).astype(np.float32)
+    terminated = torch.from_numpy(rng.random((n, 1)) < 0.3)
+    truncated = torch.from_numpy(rng.random((n, 1)) < 0.2)
+    return TensorDict(
+        {
+            "observation": torch.from_numpy(obs),
+            "action": torch.from_numpy(rng.integers(0, 2, size=n).astype(np.int64)),
+            "next": {
+                "observation": torch.from_numpy(next_obs),
+                "reward": torch.from_numpy(rng.standard_normal((n, 1)).astype(np.float32)),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            "weights_version": torch.full((n,), 3, dtype=torch.int64),
+        },
+        batch_size=[n],
+    )
+
+
+def transitions(n: int = 5, obs_shape: tuple[int, ...] = (4,), uint8: bool = False, seed: int = 0):
     return TransitionBatch(
         actor_id="actor-1",
         incarnation="a1b2c3",
         seq=17,
         weights_version=3,
         env_id="adfq/StochasticCartPole-v0",
-        obs=obs,
-        action=rng.integers(0, 2, size=n).astype(np.int64),
-        reward=rng.standard_normal(n).astype(np.float32),
-        next_obs=next_obs,
-        terminated=rng.random(n) < 0.3,
-        truncated=rng.random(n) < 0.2,
+        data=rows(n, obs_shape, uint8, seed),
     )
 
 
 def sample_reply(n: int = 6, seed: int = 1) -> SampleReply:
     rng = np.random.default_rng(seed)
-    t = transitions(n, seed=seed)
-    return SampleReply(
-        request_id=9,
-        obs=t.obs,
-        action=t.action,
-        reward=t.reward,
-        next_obs=t.next_obs,
-        terminated=t.terminated,
-        truncated=t.truncated,
-        index=rng.integers(0, 1000, size=n).astype(np.int64),
-        weights=rng.random(n).astype(np.float32),
-        weights_version=rng.integers(0, 5, size=n).astype(np.int64),
-    )
+    data = rows(n, seed=seed)
+    data["priority_weight"] = torch.from_numpy(rng.random(n).astype(np.float32))
+    data["index"] = torch.from_numpy(rng.integers(0, 1000, size=n).astype(np.int64))
+    return SampleReply(request_id=9, data=data)
 
 
 def weights() -> Weights:
@@ -123,6 +131,12 @@ def assert_same(a: wire.Message, b: wire.Message) -> None:
         if isinstance(x, np.ndarray):
             assert x.dtype == y.dtype and x.shape == y.shape, field.name
             assert x.tobytes() == y.tobytes(), field.name
+        elif isinstance(x, TensorDict):
+            assert x.batch_size == y.batch_size
+            flat_x, flat_y = x.flatten_keys("."), y.flatten_keys(".")
+            assert set(flat_x.keys()) == set(flat_y.keys())
+            for k in flat_x.keys():
+                assert flat_x[k].dtype == flat_y[k].dtype and torch.equal(flat_x[k], flat_y[k]), k
         elif field.name == "state_dict":
             assert x.keys() == y.keys()
             for k in x:
@@ -146,8 +160,7 @@ def craft(kind: str, arrays: dict[str, np.ndarray], **meta: str) -> bytes:
 
 
 def transition_arrays(n: int = 4) -> dict[str, np.ndarray]:
-    t = transitions(n)
-    return {name: getattr(t, name) for name in wire.TENSOR_KEYS}
+    return {k: v.numpy() for k, v in rows(n).flatten_keys(".").items()}
 
 
 def expect(problem: Problem, data: bytes, expected=TransitionBatch, **kwargs) -> WireError:
@@ -201,22 +214,27 @@ def test_wrong_run_schema_and_kind() -> None:
     data = wire.encode(transitions(), "other-run")
     err = expect(Problem.RUN, data)
     assert "other-run" in err.detail
-    expect(Problem.SCHEMA, craft("transitions", transition_arrays(), schema="2"))
+    schema = str(wire.SCHEMA_VERSION + 1)
+    expect(Problem.SCHEMA, craft("transitions", transition_arrays(), schema=schema))
     expect(Problem.KIND, wire.encode(transitions(), RUN), expected=Weights)
     expect(Problem.KIND, craft("telepathy", {}))
 
 
 def test_shapes_must_agree() -> None:
     arrays = transition_arrays(4)
-    arrays["reward"] = arrays["reward"][:3]
+    arrays["next.reward"] = arrays["next.reward"][:3]
     expect(Problem.SHAPE, craft("transitions", arrays))
     arrays = transition_arrays(4)
-    arrays["next_obs"] = np.zeros((4, 5), np.float32)
+    arrays["next.observation"] = np.zeros((4, 5), np.float32)
     expect(Problem.SHAPE, craft("transitions", arrays))
     arrays = transition_arrays(4)
     arrays["action"] = arrays["action"].reshape(2, 2)
     expect(Problem.SHAPE, craft("transitions", arrays))
-    bad = dataclasses.replace(transitions(4), terminated=np.zeros(5, bool))
+    arrays = transition_arrays(4)
+    arrays["next.reward"] = arrays["next.reward"].reshape(4)  # TorchRL's [N, 1], not [N]
+    expect(Problem.SHAPE, craft("transitions", arrays))
+    bad = transitions(4)
+    bad.data["next", "terminated"] = torch.zeros(4, 2, dtype=torch.bool)
     with pytest.raises(WireError) as info:
         wire.encode(bad, RUN)
     assert info.value.kind is Problem.SHAPE
@@ -228,20 +246,25 @@ def test_dtypes_must_match() -> None:
     err = expect(Problem.DTYPE, craft("transitions", arrays))
     assert "action" in err.detail
     arrays = transition_arrays()
-    arrays["obs"] = arrays["obs"].astype(np.float64)
-    arrays["next_obs"] = arrays["next_obs"].astype(np.float64)
+    arrays["observation"] = arrays["observation"].astype(np.float64)
+    arrays["next.observation"] = arrays["next.observation"].astype(np.float64)
     expect(Problem.DTYPE, craft("transitions", arrays))
+    bad = transitions()
+    bad.data["next", "reward"] = bad.data["next", "reward"].double()
     with pytest.raises(WireError) as info:
-        wire.encode(dataclasses.replace(transitions(), reward=[0.0] * 5), RUN)
+        wire.encode(bad, RUN)
+    assert info.value.kind is Problem.DTYPE
+    with pytest.raises(WireError) as info:
+        wire.encode(dataclasses.replace(transitions(), data=transitions().data.to_dict()), RUN)
     assert info.value.kind is Problem.DTYPE
 
 
 def test_nan_and_inf_are_rejected() -> None:
     arrays = transition_arrays()
-    arrays["reward"][1] = np.nan
+    arrays["next.reward"][1] = np.nan
     expect(Problem.NONFINITE, craft("transitions", arrays))
     arrays = transition_arrays()
-    arrays["next_obs"][0, 2] = np.inf
+    arrays["next.observation"][0, 2] = np.inf
     expect(Problem.NONFINITE, craft("transitions", arrays))
     stats = craft("stats", {}, role="learner", service_id="0", time_ns="1", values='{"loss": NaN}')
     expect(Problem.NONFINITE, stats, expected=Stats)
@@ -255,8 +278,13 @@ def test_nan_and_inf_are_rejected() -> None:
 
 def test_missing_unexpected_arrays_and_bad_metadata() -> None:
     arrays = transition_arrays()
-    del arrays["truncated"]
+    del arrays["next.truncated"]
     expect(Problem.MISSING, craft("transitions", arrays))
+    bad = transitions()
+    del bad.data["weights_version"]
+    with pytest.raises(WireError) as info:
+        wire.encode(bad, RUN)
+    assert info.value.kind is Problem.MISSING
     arrays = transition_arrays()
     arrays["extra"] = np.zeros(4, np.float32)
     expect(Problem.UNEXPECTED, craft("transitions", arrays))
@@ -359,36 +387,20 @@ def test_tied_weights_are_sent_as_copies() -> None:
     assert torch.equal(back.state_dict["a"], shared) and torch.equal(back.state_dict["b"], shared)
 
 
-def test_batch_dicts_convert_both_ways() -> None:
-    n = 6
-    gen = torch.Generator().manual_seed(0)
-    data = {
-        "observation": torch.randn(n, 4, generator=gen, dtype=torch.float64),
-        "action": torch.randint(0, 3, (n,), generator=gen),
-        "reward": torch.randn(n, generator=gen),
-        "next_observation": torch.randn(n, 4, generator=gen, dtype=torch.float64),
-        "terminated": torch.zeros(n, dtype=torch.bool),
-        "truncated": torch.ones(n, dtype=torch.bool),
-        "weights_version": torch.tensor([3, 3, 4, 4, 4, 4]),
-    }
-    batch = TransitionBatch.from_tensors(
-        data, actor_id="actor-2", incarnation="x", seq=0, env_id="adfq/Loop-v0"
-    )
-    assert batch.weights_version == 3 and batch.obs.dtype == np.float32
-    back = wire.decode(wire.encode(batch, RUN), TransitionBatch, RUN).to_tensors()
-    assert set(back) == set(data)
-    assert torch.equal(back["observation"], data["observation"].float())
-    assert torch.equal(back["action"], data["action"]) and back["action"].dtype == torch.int64
-    assert torch.equal(back["weights_version"], torch.full((n,), 3))
-    sampled = dict(back, priority_weight=torch.linspace(0.1, 1.0, n))
-    reply = SampleReply.from_tensors(4, sampled, torch.arange(10, 10 + n))
-    got, index = wire.decode(wire.encode(reply, RUN), SampleReply, RUN).to_tensors()
-    assert torch.equal(index, torch.arange(10, 10 + n))
-    assert torch.equal(got["priority_weight"], sampled["priority_weight"])
-    assert set(got) == set(data) | {"priority_weight"}
-    with pytest.raises(WireError) as info:
-        TransitionBatch.from_tensors({}, actor_id="a", incarnation="i", seq=0, env_id="e")
-    assert info.value.kind is Problem.MISSING
+def test_batches_decode_straight_to_tensordicts_in_the_loss_layout() -> None:
+    batch = transitions(6)
+    data = wire.encode(batch, RUN)
+    header = json.loads(data[8 : 8 + int.from_bytes(data[:8], "little")])
+    assert set(header) - {"__metadata__"} == set(wire.TRANSITION_COLUMNS)
+    back = wire.decode(data, TransitionBatch, RUN, obs_shape=(4,), obs_dtype=np.dtype("float32"))
+    assert isinstance(back.data, TensorDict) and back.data.batch_size == (6,)
+    assert back.data["next", "reward"].shape == (6, 1)
+    assert torch.equal(back.data["next", "observation"], batch.data["next", "observation"])
+    expect(Problem.SHAPE, data, obs_dtype=np.dtype("uint8"))
+    reply = sample_reply()
+    got = wire.decode(wire.encode(reply, RUN), SampleReply, RUN).data
+    assert set(got.flatten_keys(".").keys()) == set(wire.SAMPLE_COLUMNS)
+    assert torch.equal(got["index"], reply.data["index"])
 
 
 def test_insert_ack_rejects_a_sequence_below_minus_one():

@@ -2,16 +2,17 @@
 (the experience-generation half of DQN / Deep ADFQ, thesis 5.2-5.4; Ape-X-style actors).
 
 No sockets, no threads: the Zenoh actor service calls ``set_weights`` when a newer weights version
-arrives (a cheap in-place copy) and ``step`` in its loop, and sends every returned
-``TransitionMessage``. Envs are seeded from (run seed, actor id, env index) once; later resets draw
-from each env's own seeded generator, so an actor's stream is reproducible. The behaviour
-policy is Thompson sampling or epsilon-greedy (annealed on the run's global step estimate
+arrives (a cheap in-place copy) and ``step`` in its loop, and encodes every returned
+``wire.TransitionBatch``. Envs are seeded from (run seed, actor id, env index) once; later
+resets draw from each env's own seeded generator, so an actor's stream is reproducible. The
+behaviour policy is Thompson sampling or epsilon-greedy (annealed on the run's global step estimate
 ``local env steps x num_actors``, or a fixed Ape-X epsilon per actor).
 
-Transition layout (each [N, ...], N = envs x steps): ``observation``, ``action`` int64,
-``reward`` float32, ``next_observation`` (the true next observation, also at an episode end),
-``terminated`` bool, ``truncated`` bool, ``weights_version`` int64 (the version that chose the
-action; -1 before any weights arrived).
+Transitions are TensorDicts [N] (N = envs x steps) in the one layout the replay stores and the
+loss reads (``adfq.wire.TRANSITION_COLUMNS``): ``observation`` (float32, or uint8 for images),
+``action`` int64, ``next`` with ``observation`` (the true next observation, also at an episode
+end), ``reward`` [N, 1] float32, ``done`` / ``terminated`` / ``truncated`` [N, 1] bool, and
+``weights_version`` int64 (the version that chose the action; -1 before any weights arrived).
 """
 
 from __future__ import annotations
@@ -20,37 +21,25 @@ import os
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from tensordict import TensorDict
 
+from adfq import wire
 from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.nets import build_network
 from adfq.policies import LinearSchedule, Policy, apex_epsilon
 from envs import env_factory
 
-__all__ = ["ActorCore", "TransitionMessage", "make_env_factory"]
+__all__ = ["ActorCore", "make_env_factory"]
 
 
 def make_env_factory(env_cfg: EnvConfig) -> Callable[[], gym.Env]:
     """A zero-argument constructor of the configured env (see ``envs.env_factory``)."""
     return env_factory(env_cfg.id, env_cfg.kwargs)
-
-
-@dataclass
-class TransitionMessage:
-    """One batch of transitions as it goes to replay: ``add(data, actor_id, incarnation, seq)``."""
-
-    data: dict[str, torch.Tensor]
-    actor_id: int
-    incarnation: int
-    seq: int
-
-    def __len__(self) -> int:
-        return int(self.data["action"].shape[0])
 
 
 class ActorCore:
@@ -118,7 +107,7 @@ class ActorCore:
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self._finished: list[dict[str, Any]] = []
-        self._pending: list[dict[str, torch.Tensor]] = []
+        self._pending: list[TensorDict] = []
         self._pending_count = 0
         self.seq = 0
         self._rate_t0 = time.perf_counter()
@@ -144,9 +133,9 @@ class ActorCore:
         self.version = version
         return True
 
-    def step_envs(self) -> dict[str, torch.Tensor]:
-        """Act once in every env; the transitions of this step, [E, ...] (layout in module doc)."""
-        obs = torch.as_tensor(np.stack(self._obs))
+    def step_envs(self) -> TensorDict:
+        """Act once in every env; the transitions of this step, [E] (layout in module doc)."""
+        obs = _observations(self._obs)
         with torch.no_grad():
             actions = self.policy(self.net(obs), self.global_step)
         next_obs, rewards, terms, truncs = [], [], [], []
@@ -165,15 +154,15 @@ class ActorCore:
                 self._obs[i] = o
         self.env_steps += len(self.envs)
         n = len(self.envs)
-        return {
-            "observation": obs,
-            "action": actions.long(),
-            "reward": torch.tensor(rewards, dtype=torch.float32),
-            "next_observation": torch.as_tensor(np.stack(next_obs)),
-            "terminated": torch.tensor(terms, dtype=torch.bool),
-            "truncated": torch.tensor(truncs, dtype=torch.bool),
-            "weights_version": torch.full((n,), self.version, dtype=torch.int64),
-        }
+        return wire.transition_rows(
+            observation=obs,
+            action=actions.long(),
+            reward=torch.tensor(rewards, dtype=torch.float32),
+            next_observation=_observations(next_obs),
+            terminated=torch.tensor(terms),
+            truncated=torch.tensor(truncs),
+            weights_version=torch.full((n,), self.version, dtype=torch.int64),
+        )
 
     def _end_episode(self, i: int, truncated: bool) -> None:
         self.episodes += 1
@@ -191,24 +180,32 @@ class ActorCore:
         self._ep_return[i] = 0.0
         self._ep_length[i] = 0
 
-    def step(self) -> TransitionMessage | None:
-        """``step_envs`` and buffer; a message once ``transitions_per_message`` are ready."""
+    def step(self) -> wire.TransitionBatch | None:
+        """``step_envs`` and buffer; a batch once ``transitions_per_message`` are ready."""
         self._pending.append(self.step_envs())
         self._pending_count += len(self.envs)
         if self._pending_count >= self.cfg.actor.transitions_per_message:
             return self.flush()
         return None
 
-    def flush(self) -> TransitionMessage | None:
-        """The buffered transitions as one message (None if nothing is buffered)."""
+    def flush(self) -> wire.TransitionBatch | None:
+        """The buffered transitions as one batch, stamped with this actor's id, incarnation,
+        next sequence number and oldest weights version (None if nothing is buffered)."""
         if not self._pending:
             return None
-        data = {k: torch.cat([p[k] for p in self._pending]) for k in self._pending[0]}
-        self._pending.clear()
+        data = torch.cat(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending = []
         self._pending_count = 0
-        msg = TransitionMessage(data, self.actor_id, self.incarnation, self.seq)
+        batch = wire.TransitionBatch(
+            actor_id=str(self.actor_id),
+            incarnation=str(self.incarnation),
+            seq=self.seq,
+            weights_version=int(data["weights_version"].min()),
+            env_id=self.cfg.env.id,
+            data=data,
+        )
         self.seq += 1
-        return msg
+        return batch
 
     def pop_episodes(self) -> list[dict[str, Any]]:
         """Episodes finished since the last call: env, return, length, truncated, version."""
@@ -234,3 +231,9 @@ class ActorCore:
             "return_mean_100": float(np.mean(returns)) if returns else None,
             "last_return": returns[-1] if returns else None,
         }
+
+
+def _observations(frames: list[Any]) -> torch.Tensor:
+    """Stacked observations [E, *obs] as the wire carries them: uint8 kept, the rest float32."""
+    obs = torch.as_tensor(np.stack(frames))
+    return obs if obs.dtype in (torch.uint8, torch.float32) else obs.float()

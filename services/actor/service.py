@@ -154,17 +154,10 @@ class ActorService:
             }
         )
 
-    def _send(self, message) -> None:
-        batch = wire.TransitionBatch.from_tensors(
-            message.data,
-            actor_id=self.actor_key,
-            incarnation=str(message.incarnation),
-            seq=message.seq,
-            env_id=self.shell.cfg.env.id,
-        )
+    def _send(self, batch: wire.TransitionBatch) -> None:
         payload = wire.encode(batch, self.shell.run)
         self.transitions_pub.put(payload)
-        self.outbox.sent(message.seq, payload, time.monotonic())
+        self.outbox.sent(batch.seq, payload, time.monotonic())
         self.sent_batches += 1
 
 

@@ -1,7 +1,8 @@
 """The learner service: `LearnerCore` fed by replay over Zenoh (DESIGN.md, "Services").
 
-A prefetch thread keeps a small bounded queue of sampled batches filled (sample queries
-to `replay/sample`), so the update loop never waits on a network round trip. Every
+A prefetch thread keeps several sample queries to `replay/sample` in flight and decodes the
+replies into a small bounded queue of TensorDicts, so the update loop never waits on a network
+round trip or a decode (replay's rate limiter still grants every sample). Every
 `publish_every` updates the weights go out on `weights` (BLOCK, their own priority) and a
 queryable on the same key answers late joiners with the latest version. Priorities go
 back on `replay/priorities` when replay is prioritised. Checkpoints (weights, target,
@@ -20,18 +21,26 @@ import itertools
 import queue
 import threading
 import time
+from collections import deque
 from pathlib import Path
+from typing import Any
 
 import torch
+import zenoh
+from tensordict import TensorDict
 
 from adfq import wire
 from adfq.atomic import load_latest, previous_path
-from adfq.transport import CONTROL, WEIGHTS, QueryError, declare_publisher, get_one, serve
+from adfq.transport import CONTROL, WEIGHTS, declare_publisher, serve
 from adfq.versions import high_water_path, reserve_versions, reserved_versions
 from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
 CHECKPOINT_NAME = "learner.safetensors"
+QUERY_TIMEOUT_S = 5.0
+"""How long a sample query waits for replay's answer."""
+
+
 def checkpoint_path(run_dir: Path) -> Path:
     """Where a run's learner checkpoint lives."""
     return run_dir / "checkpoints" / CHECKPOINT_NAME
@@ -49,57 +58,95 @@ def env_spaces(cfg):
 
 
 class Prefetcher:
-    """Background thread that keeps up to `depth` decoded sample replies queued."""
+    """Background thread keeping sampled batches coming without a blocking round trip per update.
 
-    def __init__(self, shell: ServiceShell, batch_size: int, depth: int = 2) -> None:
+    Up to `in_flight` sample queries are outstanding at once (Reverb's
+    `max_in_flight_samples_per_worker`), and at most `depth` batches are in flight or decoded
+    and waiting, so the learner holds a bounded number of samples the replay's rate limiter
+    already granted. Replies are decoded here, off the training thread; `get` hands out the
+    sampled TensorDicts (`wire.SAMPLE_COLUMNS` layout) in the order they were asked for.
+    """
+
+    def __init__(
+        self, shell: ServiceShell, batch_size: int, depth: int = 4, in_flight: int = 3
+    ) -> None:
         self.shell = shell
         self.batch_size = batch_size
-        self.queue: queue.Queue[wire.SampleReply] = queue.Queue(maxsize=depth)
+        self.depth = depth
+        self.in_flight = in_flight
+        self.queue: queue.Queue[TensorDict] = queue.Queue(maxsize=depth)
         self.not_ready = 0
         self.last_reason = ""
         self.round_trips = 0
         self._ids = itertools.count()
+        self._querier = shell.own(
+            shell.session.declare_querier(
+                shell.keys.replay_sample,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=QUERY_TIMEOUT_S,
+                congestion_control=CONTROL.congestion,
+                priority=CONTROL.priority,
+                express=CONTROL.express,
+            )
+        )
         self._thread = threading.Thread(target=self._loop, name="learner-prefetch", daemon=True)
         self._thread.start()
 
     def _loop(self) -> None:
         shell = self.shell
+        pending: deque[Any] = deque()
+        resume_at = 0.0
         while not shell.stop.is_set():
-            request = wire.SampleRequest(next(self._ids), self.batch_size)
             try:
-                data = get_one(
-                    shell.session,
-                    shell.keys.replay_sample,
-                    wire.encode(request, shell.run),
-                    timeout=5.0,
-                    qos=CONTROL,
-                )
-            except QueryError as err:
-                shell.log.warning("%s", err)
-                data = None
+                while (
+                    len(pending) < self.in_flight
+                    and len(pending) + self.queue.qsize() < self.depth
+                    and time.monotonic() >= resume_at
+                ):
+                    request = wire.SampleRequest(next(self._ids), self.batch_size)
+                    pending.append(self._querier.get(payload=wire.encode(request, shell.run)))
+                if not pending:
+                    shell.stop.wait(0.002)
+                    continue
+                data = self._first_reply(pending.popleft())
             except Exception as err:  # the session closes under us at shutdown
                 if shell.stop.is_set():
                     return
                 shell.log.warning("sample query failed: %s", err)
-                data = None
-            if data is None:
                 shell.stop.wait(0.05)
+                continue
+            if data is None:
+                resume_at = time.monotonic() + 0.05
                 continue
             self.round_trips += 1
             reply = shell.decode(data, (wire.SampleReply, wire.NotReady), "sample reply")
             if isinstance(reply, wire.NotReady):
                 self.not_ready += 1
                 self.last_reason = reply.reason
-                shell.stop.wait(0.02)
+                resume_at = time.monotonic() + 0.02
             elif reply is not None:
-                while not shell.stop.is_set():
-                    try:
-                        self.queue.put(reply, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
+                self._put(reply.data)
 
-    def get(self, timeout: float) -> wire.SampleReply | None:
+    def _first_reply(self, replies: Any) -> bytes | None:
+        """The first reply's bytes (None when none came or it was an error, which is logged)."""
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            err = reply.err
+            detail = err.payload.to_bytes().decode("utf-8", "replace") if err is not None else "?"
+            self.shell.log.warning("sample query failed: %s", detail)
+            return None
+        return None
+
+    def _put(self, batch: TensorDict) -> None:
+        while not self.shell.stop.is_set():
+            try:
+                self.queue.put(batch, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def get(self, timeout: float) -> TensorDict | None:
         try:
             return self.queue.get(timeout=timeout)
         except queue.Empty:
@@ -167,10 +214,10 @@ class LearnerService:
         shell = self.shell
         while not shell.stop.is_set():
             waited = time.monotonic()
-            reply = self.prefetch.get(timeout=0.1)
+            batch = self.prefetch.get(timeout=0.1)
             self.idle_s += time.monotonic() - waited
-            if reply is not None:
-                self._learn(reply)
+            if batch is not None:
+                self._learn(batch)
             if self._checkpoint_due():
                 self.checkpoint()
             if shell.stats_due():
@@ -180,8 +227,9 @@ class LearnerService:
         self.checkpoint()
         shell.publish_stats(self._stats())
 
-    def _learn(self, reply: wire.SampleReply) -> None:
-        batch, index = reply.to_tensors()
+    def _learn(self, batch: TensorDict) -> None:
+        """One update on a sampled batch (`wire.SAMPLE_COLUMNS` layout, as decoded)."""
+        index = batch["index"]
         version_before = self.core.version
         try:
             metrics, priorities = self.core.update(batch)

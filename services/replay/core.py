@@ -22,10 +22,11 @@ prioritised replay [111], alpha / beta, importance weights). On top of it:
 Thread-safety: none inside. A service that writes snapshots on another thread must hold its own
 lock around every call into the core and release it before ``write_snapshot``.
 
-A transition batch is a dict of tensors sharing the leading dimension N, normally
-``observation`` [N, *obs], ``action`` [N] int64, ``reward`` [N] float32, ``next_observation``,
-``terminated`` [N] bool, ``truncated`` [N] bool and ``weights_version`` [N] int64; the first
-accepted batch fixes the keys, per-item shapes and dtypes every later batch must match.
+A transition batch is a TensorDict [N] in the one layout of ``adfq.wire.TRANSITION_COLUMNS``
+(what ``ActorCore`` makes and the loss reads). It is trusted: the actors' batches were checked
+once, when the wire decoded them (shapes, dtypes, finite values, the replay's obs shape), and
+the inline trainer's come straight from its actor. ``sample`` returns the same layout plus
+``priority_weight`` [B] and ``index`` [B] (TorchRL's sampled-batch keys).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ from adfq.config import ReplayConfig
 
 __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
 
-SNAPSHOT_SCHEMA = "adfq.replay.snapshot/1"
+SNAPSHOT_SCHEMA = "adfq.replay.snapshot/2"
+"""Version 2: the TensorDict layout (flattened keys, `data.next.observation`, ...)."""
 
 
 @dataclass
@@ -110,11 +112,11 @@ class ReplayCore:
         self._buffer = ReplayBuffer(
             storage=LazyTensorStorage(cfg.capacity), sampler=sampler, generator=self._generator
         )
-        self._spec: dict[str, tuple[tuple[int, ...], torch.dtype]] | None = None
+        self.obs_spec: tuple[tuple[int, ...], torch.dtype] | None = None
+        """Shape and dtype of one stored observation, fixed by the first batch (for decode)."""
         self._actors: dict[str, _ActorTrack] = {}
         self.inserted = 0
         self.sampled = 0
-        self.rejected = 0
         self.priority_updates = 0
         self.snapshots_written = 0
         self.restored_from: str | None = None
@@ -145,36 +147,9 @@ class ReplayCore:
 
     # ---- insert ---------------------------------------------------------------------------
 
-    def _validate(self, batch: dict[str, torch.Tensor]) -> int:
-        if not isinstance(batch, dict) or not batch:
-            raise ValueError("transition batch must be a non-empty dict of tensors")
-        sizes = set()
-        for key, value in batch.items():
-            if not isinstance(value, torch.Tensor):
-                raise ValueError(
-                    f"transition batch: {key!r} is {type(value).__name__}, not a tensor"
-                )
-            if value.dim() == 0:
-                raise ValueError(f"transition batch: {key!r} has no batch dimension")
-            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-                raise ValueError(f"transition batch: {key!r} holds NaN or inf")
-            sizes.add(value.shape[0])
-        if len(sizes) != 1 or 0 in sizes:
-            raise ValueError(
-                f"transition batch: inconsistent or empty leading sizes {sorted(sizes)}"
-            )
-        spec = {k: (tuple(v.shape[1:]), v.dtype) for k, v in batch.items()}
-        if self._spec is not None and spec != self._spec:
-            diff = sorted(
-                k for k in set(spec) | set(self._spec) if spec.get(k) != self._spec.get(k)
-            )
-            detail = ", ".join(f"{k}: expected {self._spec.get(k)} got {spec.get(k)}" for k in diff)
-            raise ValueError(f"transition batch does not match the replay's schema ({detail})")
-        return sizes.pop()
-
     def add(
         self,
-        batch: dict[str, torch.Tensor],
+        batch: TensorDict,
         actor_id: str | int = "local",
         incarnation: str | int = 0,
         seq: int | None = None,
@@ -182,7 +157,7 @@ class ReplayCore:
         """Insert a batch of N transitions from one actor message.
 
         Args:
-            batch: dict of tensors [N, ...] (layout in the module docstring).
+            batch: TensorDict [N] (layout in the module docstring), already validated.
             actor_id: the sending actor.
             incarnation: changes whenever the actor restarts.
             seq: the actor's per-incarnation message number (0, 1, 2, ...); None skips the
@@ -190,20 +165,14 @@ class ReplayCore:
 
         Returns:
             True if inserted; False if dropped as a duplicate.
-
-        Raises:
-            ValueError: malformed batch (counted in ``rejected``); nothing is inserted.
         """
-        try:
-            n = self._validate(batch)
-        except ValueError:
-            self.rejected += 1
-            raise
+        n = int(batch.batch_size[0])
         if seq is not None and not self._track(str(actor_id), str(incarnation), int(seq), n):
             return False
-        if self._spec is None:
-            self._spec = {k: (tuple(v.shape[1:]), v.dtype) for k, v in batch.items()}
-        self._buffer.extend(TensorDict(dict(batch), batch_size=[n]))
+        if self.obs_spec is None:
+            obs = batch["observation"]
+            self.obs_spec = (tuple(obs.shape[1:]), obs.dtype)
+        self._buffer.extend(batch)
         self.inserted += n
         return True
 
@@ -237,15 +206,16 @@ class ReplayCore:
 
     # ---- sample / priorities ----------------------------------------------------------------
 
-    def sample(self, batch_size: int) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def sample(self, batch_size: int) -> tuple[TensorDict, torch.Tensor]:
         """Draw a minibatch (with replacement).
 
         Args:
             batch_size: B >= 1.
 
         Returns:
-            (batch dict of [B, ...] tensors plus ``priority_weight`` [B] float32 importance
-            weights (ones for uniform replay), indices [B] int64 for ``update_priorities``).
+            (TensorDict [B] in the stored layout plus ``priority_weight`` [B] float32 importance
+            weights (ones for uniform replay) and ``index`` [B] int64; the same indices [B],
+            for ``update_priorities``).
 
         Raises:
             ValueError: B < 1 or an empty replay.
@@ -255,33 +225,30 @@ class ReplayCore:
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay")
         td, info = self._buffer.sample(batch_size, return_info=True)
-        out = {k: v for k, v in td.items()}
         weight = info.get("priority_weight")
-        out["priority_weight"] = (
+        index = torch.as_tensor(info["index"]).long()
+        td["priority_weight"] = (
             torch.ones(batch_size) if weight is None else torch.as_tensor(weight).float()
         )
+        td["index"] = index
         self.sampled += batch_size
-        return out, torch.as_tensor(info["index"]).long()
+        return td, index
 
     def update_priorities(self, indices: torch.Tensor, priorities: torch.Tensor) -> None:
-        """Set new priorities [B] (>= 0, finite) for sampled indices [B]; no-op when uniform.
+        """Set new priorities [B] for sampled indices [B]; no-op when uniform.
+
+        The priorities are trusted (finite, >= 0, as many as indices: the learner's own, or a
+        decoded `wire.PriorityUpdate`); only what the wire cannot know is checked here.
 
         Raises:
-            ValueError: mismatched shapes, negative or non-finite priorities, bad indices.
+            ValueError: indices outside the replay (e.g. sampled before a restore).
         """
         indices = torch.as_tensor(indices).long().reshape(-1)
-        priorities = torch.as_tensor(priorities).float().reshape(-1)
-        if indices.shape != priorities.shape:
-            raise ValueError(
-                f"priorities {tuple(priorities.shape)} do not match indices {tuple(indices.shape)}"
-            )
-        if not bool(torch.isfinite(priorities).all()) or bool((priorities < 0).any()):
-            raise ValueError("priorities must be finite and >= 0")
         if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= len(self)):
             raise ValueError(f"priority indices must lie in [0, {len(self)})")
         self.priority_updates += 1
         if self.cfg.prioritized:
-            self._buffer.update_priority(indices, priorities)
+            self._buffer.update_priority(indices, torch.as_tensor(priorities).float().reshape(-1))
 
     def _priorities(self, n: int) -> torch.Tensor | None:
         if not self.cfg.prioritized:
@@ -301,7 +268,7 @@ class ReplayCore:
         n = len(self)
         data: dict[str, torch.Tensor] = {}
         if n:
-            stored = self._buffer.storage.get(torch.arange(n))
+            stored = self._buffer.storage.get(torch.arange(n)).flatten_keys(".")
             data = {k: v.clone() for k, v in stored.items()}
         meta = {
             "schema": SNAPSHOT_SCHEMA,
@@ -313,7 +280,6 @@ class ReplayCore:
             "counters": {
                 "inserted": self.inserted,
                 "sampled": self.sampled,
-                "rejected": self.rejected,
                 "priority_updates": self.priority_updates,
             },
             "actors": {a: vars(t) for a, t in self._actors.items()},
@@ -379,8 +345,8 @@ class ReplayCore:
         self._reset()
         n = int(meta["size"])
         if n:
-            self._spec = {k: (tuple(v.shape[1:]), v.dtype) for k, v in data.items()}
-            self._buffer.extend(TensorDict(data, batch_size=[n]))
+            self.obs_spec = (tuple(data["observation"].shape[1:]), data["observation"].dtype)
+            self._buffer.extend(TensorDict(data, batch_size=[n]).unflatten_keys("."))
             if self.cfg.prioritized and "priorities" in tensors:
                 self._buffer.update_priority(torch.arange(n), tensors["priorities"])
                 if meta["max_priority"] is not None:
@@ -392,7 +358,6 @@ class ReplayCore:
         counters = meta["counters"]
         self.inserted = int(counters["inserted"])
         self.sampled = int(counters["sampled"])
-        self.rejected = int(counters["rejected"])
         self.priority_updates = int(counters["priority_updates"])
         self._actors = {a: _ActorTrack(**t) for a, t in meta["actors"].items()}
         self.restored_from = str(path)
@@ -407,7 +372,6 @@ class ReplayCore:
             "capacity": self.cfg.capacity,
             "inserted": self.inserted,
             "sampled": self.sampled,
-            "rejected": self.rejected,
             "priority_updates": self.priority_updates,
             "snapshots_written": self.snapshots_written,
             "gaps": sum(t.gaps for t in self._actors.values()),

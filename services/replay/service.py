@@ -30,6 +30,8 @@ import time
 from collections import Counter, deque
 from pathlib import Path
 
+import numpy as np
+import torch
 import zenoh
 
 from adfq import wire
@@ -67,6 +69,10 @@ class ReplayService:
         if self.snapshot_file.exists() or previous_path(self.snapshot_file).exists():
             _, used = load_latest(self.snapshot_file, self.core.restore, shell.log)
             shell.log.info("restored %d transitions from %s", len(self.core), used)
+        self._obs: tuple[tuple[int, ...], np.dtype] | None = None
+        if self.core.obs_spec is not None:
+            shape, dtype = self.core.obs_spec
+            self._obs = (shape, torch.empty(0, dtype=dtype).numpy().dtype)
         self._covered_segment = int(self.core.restored_meta.get("log_segment", 0))
         self.replayed_from_log = self._replay_log(log_folder(shell.run_dir))
         self.log = ReplayLog(log_folder(shell.run_dir), cfg.replay.log_fsync_every_s)
@@ -93,17 +99,11 @@ class ReplayService:
         """Re-insert the logged batches the restored snapshot does not hold; returns how many."""
         replayed = 0
         for payload in read_segments(folder, self._covered_segment):
-            batch = self.shell.decode(payload, wire.TransitionBatch, "replay log")
-            if batch is None:
-                continue
-            try:
-                added = self.core.add(
-                    batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq
+            batch = self._decode_batch(payload, "replay log")
+            if batch is not None:
+                replayed += int(
+                    self.core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
                 )
-            except ValueError as err:
-                self.shell.log.warning("replay log: batch skipped: %s", err)
-                continue
-            replayed += int(added)
         if replayed:
             self.shell.log.info(
                 "re-inserted %d batches from the append log (%d transitions now)",
@@ -111,6 +111,25 @@ class ReplayService:
                 len(self.core),
             )
         return replayed
+
+    def _decode_batch(self, payload: bytes, source: str) -> wire.TransitionBatch | None:
+        """A transition batch checked once, here; what passes is trusted from then on.
+
+        Observations must match the first batch ever decoded (or the restored snapshot's),
+        so a batch of another shape or dtype is rejected before it can reach the storage.
+        """
+        obs = self._obs
+        batch = self.shell.decode(
+            payload,
+            wire.TransitionBatch,
+            source,
+            obs_shape=None if obs is None else obs[0],
+            obs_dtype=None if obs is None else obs[1],
+        )
+        if batch is not None and obs is None:
+            first = batch.data["observation"]
+            self._obs = (tuple(first.shape[1:]), first.numpy().dtype)
+        return batch
 
     def run(self) -> None:
         """Serve until stopped, then write a final snapshot."""
@@ -154,9 +173,8 @@ class ReplayService:
         count = 0
         for sample in self.transitions.drain(limit=64):
             count += 1
-            batch = self.shell.decode(
-                sample.payload.to_bytes(), wire.TransitionBatch, str(sample.key_expr)
-            )
+            payload = sample.payload.to_bytes()
+            batch = self._decode_batch(payload, str(sample.key_expr))
             if batch is None:
                 continue
             message_id = (batch.actor_id, batch.incarnation, batch.seq)
@@ -172,21 +190,15 @@ class ReplayService:
                 continue
             self._held[batch.actor_id] += 1
             self._pending_ids.add(message_id)
-            self._pending.append((batch, sample.payload.to_bytes()))
+            self._pending.append((batch, payload))
         while self._pending and self.core.inserted < self.budget and self.core.can_insert(1):
             batch, payload = self._pending.popleft()
             self._held[batch.actor_id] -= 1
             self._pending_ids.discard((batch.actor_id, batch.incarnation, batch.seq))
-            try:
-                added = self.core.add(
-                    batch.to_tensors(), batch.actor_id, batch.incarnation, batch.seq
-                )
-            except ValueError as err:
-                self.shell.rejects.reject(wire.WireError(wire.Problem.SHAPE, str(err)))
-            else:
-                if added and self.shell.may_write():
-                    self.log.append(payload)
-                    self.shell.recorder.transitions(batch)
+            added = self.core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
+            if added and self.shell.may_write():
+                self.log.append(payload)
+                self.shell.recorder.transitions(batch)
             self._taken(batch)
         return count
 
@@ -244,8 +256,8 @@ class ReplayService:
                 )
                 reply: wire.Message = wire.NotReady(request.request_id, reason)
             else:
-                batch, index = self.core.sample(request.batch_size)
-                reply = wire.SampleReply.from_tensors(request.request_id, batch, index)
+                batch, _ = self.core.sample(request.batch_size)
+                reply = wire.SampleReply(request.request_id, batch)
             answer(query, key, wire.encode(reply, self.shell.run))
         return count
 

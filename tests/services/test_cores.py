@@ -9,7 +9,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
+from adfq import wire
 from adfq.config import ReplayConfig, load_config
 from services.actor.core import ActorCore
 from services.evaluator.core import EvaluatorCore
@@ -17,17 +19,17 @@ from services.learner.core import LearnerCore
 from services.replay.core import ReplayCore
 
 
-def _transitions(n: int, start: int = 0, obs_dim: int = 4) -> dict[str, torch.Tensor]:
+def _transitions(n: int, start: int = 0, obs_dim: int = 4) -> TensorDict:
     ids = torch.arange(start, start + n)
-    return {
-        "observation": ids.float().unsqueeze(1).expand(n, obs_dim).clone(),
-        "action": ids % 2,
-        "reward": torch.ones(n),
-        "next_observation": ids.float().unsqueeze(1).expand(n, obs_dim) + 0.5,
-        "terminated": torch.zeros(n, dtype=torch.bool),
-        "truncated": torch.zeros(n, dtype=torch.bool),
-        "weights_version": torch.zeros(n, dtype=torch.int64),
-    }
+    return wire.transition_rows(
+        observation=ids.float().unsqueeze(1).expand(n, obs_dim).clone(),
+        action=ids % 2,
+        reward=torch.ones(n),
+        next_observation=ids.float().unsqueeze(1).expand(n, obs_dim) + 0.5,
+        terminated=torch.zeros(n, dtype=torch.bool),
+        truncated=torch.zeros(n, dtype=torch.bool),
+        weights_version=torch.zeros(n, dtype=torch.int64),
+    )
 
 
 # ---- replay ----------------------------------------------------------------------------------
@@ -61,10 +63,9 @@ def test_prioritized_sampler_follows_priorities_and_weights():
     for i, p in enumerate([0.1, 0.2, 0.3, 0.4]):
         assert torch.allclose(w[idx == i], torch.tensor(0.1 / p), atol=1e-4)
     assert batch["observation"].shape == (20_000, 4)
-    with pytest.raises(ValueError, match="finite"):
-        replay.update_priorities(torch.tensor([0]), torch.tensor([float("nan")]))
-    with pytest.raises(ValueError, match="match"):
-        replay.update_priorities(torch.tensor([0, 1]), torch.tensor([1.0]))
+    assert torch.equal(batch["index"], idx) and batch["next", "reward"].shape == (20_000, 1)
+    with pytest.raises(ValueError, match="lie in"):
+        replay.update_priorities(torch.tensor([4]), torch.tensor([1.0]))
 
 
 def test_rate_limiter_keeps_samples_per_insert_in_window():
@@ -100,22 +101,18 @@ def test_sequence_gaps_duplicates_restarts():
     assert stats["actors"]["a"]["transitions"] == 8
 
 
-def test_malformed_batches_are_rejected_and_counted():
-    replay = ReplayCore(ReplayConfig(capacity=10, min_size=1))
-    replay.add(_transitions(2))
-    bad_shape = _transitions(2, obs_dim=5)
-    with pytest.raises(ValueError, match="observation"):
-        replay.add(bad_shape)
-    nan = _transitions(2)
-    nan["reward"][0] = float("nan")
-    with pytest.raises(ValueError, match="NaN"):
-        replay.add(nan)
-    ragged = _transitions(2)
-    ragged["action"] = torch.zeros(3, dtype=torch.int64)
-    with pytest.raises(ValueError, match="leading"):
-        replay.add(ragged)
-    assert replay.stats()["rejected"] == 3
-    assert len(replay) == 2
+def test_replay_stores_and_samples_the_actors_tensordicts():
+    """The actor's batch goes in as it is and comes out in the same layout (no conversion)."""
+    actor = ActorCore(_cfg(), 0, incarnation=0)
+    batch = next(m for m in (actor.step() for _ in range(10)) if m is not None)
+    replay = ReplayCore(ReplayConfig(capacity=10, min_size=1), seed=0)
+    assert replay.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
+    assert replay.obs_spec == ((4,), torch.float32)
+    sampled, index = replay.sample(10)
+    flat = sampled.flatten_keys(".")
+    assert set(flat.keys()) == set(wire.SAMPLE_COLUMNS)
+    for key in wire.TRANSITION_COLUMNS:
+        assert torch.equal(flat[key], batch.data.flatten_keys(".")[key][index]), key
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
@@ -130,7 +127,7 @@ def test_snapshot_restore_same_contents_and_no_duplication(tmp_path, prioritized
     restored.restore(path)
     restored.restore(path)
     assert len(restored) == len(replay) == 6
-    for key in ("observation", "action", "next_observation", "terminated"):
+    for key in ("observation", "action", "next.observation", "next.terminated"):
         a = restored.snapshot_state().data[key]
         b = replay.snapshot_state().data[key]
         assert torch.equal(a, b), key
@@ -196,12 +193,12 @@ def test_actor_transitions_keep_true_next_obs_at_episode_end():
     actor = ActorCore(cfg, 0)
     for _ in range(500):
         t = actor.step_envs()
-        if t["terminated"].any() or t["truncated"].any():
+        if t["next", "done"].any():
             break
     episodes = actor.pop_episodes()
     assert episodes and episodes[0]["return"] == episodes[0]["length"]
     # The stored next observation is the terminal one, not the reset observation.
-    assert float(t["next_observation"][0].abs().max()) > 0.05
+    assert float(t["next", "observation"][0].abs().max()) > 0.05
     assert float(np.abs(actor._obs[0]).max()) <= 0.05
 
 

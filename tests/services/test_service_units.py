@@ -47,17 +47,17 @@ def _filled_replay(cfg, steps: int = 200) -> ReplayCore:
 def test_distributed_learner_loss_equals_inline_on_a_fixed_batch(tmp_path, kind):
     """The batch goes through the wire and the learner service's update path; same loss."""
     cfg = _cfg(tmp_path, f"algo.kind={kind}")
-    batch, index = _filled_replay(cfg).sample(32)
+    batch, _ = _filled_replay(cfg).sample(32)
     batch["weights_version"] = torch.zeros(32, dtype=torch.int64)
     inline = LearnerCore(cfg, *_spaces(cfg))
-    inline_metrics, inline_priorities = inline.update(dict(batch))
+    inline_metrics, inline_priorities = inline.update(batch.clone())
 
     shell = ServiceShell("learner", "0", cfg, tmp_path, Endpoints(listen=[local_endpoint()]))
     try:
         service = LearnerService(shell)
-        reply = wire.SampleReply.from_tensors(7, batch, index)
+        reply = wire.SampleReply(7, batch)
         decoded = wire.decode(wire.encode(reply, cfg.name), wire.SampleReply, cfg.name)
-        service._learn(decoded)
+        service._learn(decoded.data)
         assert service._metrics["loss"] == inline_metrics["loss"]
         for (name, a), b in zip(
             inline.net.state_dict().items(), service.core.net.state_dict().values(), strict=True
@@ -86,31 +86,24 @@ def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
     try:
         pub = declare_publisher(client, shell.keys.transitions("9"), CONTROL)
         actor = ActorCore(cfg, 0, incarnation=0)
-        good = []
-        steps = [actor.step_envs() for _ in range(40)]
-        merged = {k: torch.cat([s[k] for s in steps]) for k in steps[0]}
-        for seq in range(3):
-            batch = wire.TransitionBatch.from_tensors(
-                merged,
-                actor_id="9",
-                incarnation="1",
-                seq=seq,
-                env_id=cfg.env.id,
-                weights_version=0,
-            )
-            good.append(wire.encode(batch, cfg.name))
+        actor.set_weights(actor.net.state_dict(), 0)
+        merged = torch.cat([actor.step_envs() for _ in range(40)])
+
+        def message(seq, data=merged, run=cfg.name):
+            batch = wire.TransitionBatch("9", "1", seq, 0, cfg.env.id, data)
+            return wire.encode(batch, run)
+
+        good = [message(seq) for seq in range(3)]
+        wider = merged.clone()
+        wider["observation"] = torch.zeros(40, 5)
+        wider["next", "observation"] = torch.zeros(40, 5)
         time.sleep(0.5)
         pub.put(b"\x00garbage")
         pub.put(good[0][: len(good[0]) // 2])
-        other_run = wire.encode(
-            wire.TransitionBatch.from_tensors(
-                merged, actor_id="9", incarnation="1", seq=9, env_id=cfg.env.id, weights_version=0
-            ),
-            "another-run",
-        )
-        pub.put(other_run)
+        pub.put(message(9, run="another-run"))
         for data in good:
             pub.put(data)
+        pub.put(message(3, data=wider))  # not the obs shape replay holds: rejected at decode
 
         def held():
             reply = get_one(
@@ -131,8 +124,11 @@ def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
         while service.core.inserted < 120 and time.monotonic() < settle:
             time.sleep(0.05)
         assert service.core.inserted == 120
-        assert shell.rejects.total == 3
-        assert set(shell.rejects.counts) >= {"malformed", "run"}
+        deadline = time.monotonic() + 10
+        while shell.rejects.total < 4 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert shell.rejects.total == 4
+        assert set(shell.rejects.counts) >= {"malformed", "run", "shape"}
         pub.undeclare()
     finally:
         shell.stop.set()
