@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,8 @@ from services.evaluator.best import BestCheckpoint, best_path
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
+FINAL_MAX_S = 20.0
+"""Longest the final evaluation may take (the launcher kills a service 30 s after SIGTERM)."""
 FINAL_LISTEN_S = 1.5
 """Seconds a stopping evaluator listens for the replay's last count (it reports every 1 s)."""
 SUMMARY_KEYS = ("version", "step", "return_mean", "return_std", "q_mean")
@@ -98,7 +101,9 @@ class EvaluatorService:
         steps = self.env_steps or 0
         owed = self.schedule is not None and self.schedule.due(steps)
         if owed and self._weights is not None and steps >= self.shell.cfg.learner.total_steps:
-            self.evaluate_now(stoppable=False)
+            deadline = time.monotonic() + FINAL_MAX_S
+            if not self.evaluate_now(should_stop=lambda: time.monotonic() > deadline):
+                self.shell.log.warning("final evaluation given up after %.0f s", FINAL_MAX_S)
 
     def poll(self, timeout: float) -> None:
         """Take the newest replay env-step count and the newest weights that arrived."""
@@ -136,9 +141,17 @@ class EvaluatorService:
             **{f"last_{k}": self.last.get(k) for k in shown},
         }
 
-    def evaluate_now(self, stoppable: bool = True) -> None:
-        """Evaluate the newest weights at the current env step (due or not); ``stoppable``:
-        give up between episodes once the service is asked to stop."""
+    def evaluate_now(self, should_stop: Callable[[], bool] | None = None) -> bool:
+        """Evaluate the newest weights at the current env step (due or not).
+
+        Args:
+            should_stop: polled between episodes (default: the service is asked to stop);
+                True gives the evaluation up, still owed.
+
+        Returns:
+            False if it was given up, else True (also for weights that did not decode or an
+            evaluation that raised, both reported).
+        """
         assert self._weights is not None and self.schedule is not None
         step = self.env_steps or 0
         owed = (self.schedule.next_due, self.schedule.skipped)
@@ -146,22 +159,22 @@ class EvaluatorService:
         data, self._weights = self._weights, None
         msg = self.shell.decode(data, wire.Weights, "weights")
         if msg is None:
-            return
+            return True
         cpu = time.process_time()
         try:
             result = self.core.evaluate(
                 msg.state_dict,
                 msg.version,
                 step,
-                should_stop=self.shell.stop.is_set if stoppable else None,
+                should_stop=should_stop or self.shell.stop.is_set,
             )
         except EvaluationStopped:  # still owed: the final evaluation may take it
             self.schedule.next_due, self.schedule.skipped = owed
             self._weights = self._weights or data
-            return
+            return False
         except Exception as err:  # a broken env or bad weights: report, keep serving
             self._failed(msg, step, err)
-            return
+            return True
         self.eval_cpu_s = round(time.process_time() - cpu, 3)
         result = finite({**result, "learner_step": msg.learner_step, "cpu_s": self.eval_cpu_s})
         self.last = result
@@ -181,6 +194,7 @@ class EvaluatorService:
             result.get(headline),
             result.get("return_mean"),
         )
+        return True
 
     def _failed(self, msg: wire.Weights, step: int, err: Exception) -> None:
         self.eval_errors += 1

@@ -23,6 +23,7 @@ from adfq.transport import (
     open_session,
     subscribe,
 )
+from services.evaluator import service as service_module
 from services.evaluator.best import BestCheckpoint, best_path, read_best
 from services.evaluator.policy import build_eval_network, network_weights
 from services.evaluator.service import EvaluatorService
@@ -227,7 +228,7 @@ def test_a_raising_env_is_reported_and_the_service_goes_on(tmp_path):
     assert not best_path(tmp_path).exists()
 
 
-def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp_path):
+def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp_path, monkeypatch):
     """As inline: a run of 300 steps evaluated every 100 gets its evaluation at 300."""
     run = _Run(tmp_path, _cfg("learner.total_steps=300"))
     try:
@@ -240,6 +241,10 @@ def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp
         run.shell.stop.set()
         run.service.evaluate_now()  # interrupted by the stop: nothing counted, still owed
         assert run.service.evaluations == 1 and run.service.schedule.due(300)
+        monkeypatch.setattr(service_module, "FINAL_MAX_S", 0.0)
+        run.service.final(listen_s=0.1)  # no time left for it: given up, still owed
+        assert run.service.evaluations == 1 and run.service.schedule.due(300)
+        monkeypatch.setattr(service_module, "FINAL_MAX_S", 20.0)
         run.service.run()  # stopped already: only the final listen and evaluation
         assert run.service.evaluations == 2
         assert (run.service.last["version"], run.service.last["step"]) == (2, 300)
