@@ -176,16 +176,19 @@ def test_valid_credentials_of_another_role_cannot_publish_weights_or_transitions
         weights = transport.subscribe(listener, KEYS.weights)
         moves = transport.subscribe(listener, KEYS.transitions_all)
         router_stats = transport.subscribe(listener, KEYS.stats("router", "0"), keep_latest=True)
-        time.sleep(0.5)  # subscriptions reach the router
         forged = [
             ("actor-0", KEYS.weights, b"forged-weights"),
             ("evaluator", KEYS.weights, b"forged-weights"),
             ("evaluator", KEYS.transitions("0"), b"forged-batch"),
             ("actor-0", KEYS.transitions("1"), b"forged-batch"),
+            ("actor-0", KEYS.transitions("0"), b"own-batch"),
         ]
         for who, key, data in forged:
-            sessions[who].put(key, data)
-        sessions["actor-0"].put(KEYS.transitions("0"), b"own-batch")
+            pub = transport.declare_publisher(sessions[who], key, transport.TRANSITIONS)
+            assert transport.wait_for_subscribers(pub, timeout=10), (who, key)
+            pub.put(data)
+            pub.undeclare()
+        forged.pop()
         got = moves.recv(timeout=10)
         assert got is not None and got.payload.to_bytes() == b"own-batch"
         assert str(got.key_expr) == KEYS.transitions("0")

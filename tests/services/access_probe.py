@@ -2,7 +2,8 @@
 
 `python -m tests.services.access_probe SECRETS ENDPOINT RUN` tries to connect without a
 client certificate and with a wrong password, then, with actor-0's valid credentials, puts
-forged weights and a forged transition batch for another actor; prints the outcomes as JSON.
+forged weights and a forged transition batch for another actor (once a subscriber matches,
+so the client sends them); prints the outcomes as JSON.
 """
 
 from __future__ import annotations
@@ -39,8 +40,11 @@ def main(secrets: str, ep: str, run: str) -> None:
             out[what] = "refused"
     keys = Keys(run)
     with transport.open_session("client", connect=[ep], security=own) as session:
-        session.put(keys.weights, b"forged-weights")
-        session.put(keys.transitions("1"), b"forged-batch")
+        for key, data in ((keys.weights, b"forged-weights"), (keys.transitions("1"), b"batch")):
+            pub = transport.declare_publisher(session, key, transport.TRANSITIONS)
+            out[key] = "matched" if transport.wait_for_subscribers(pub, 20) else "no subscriber"
+            pub.put(data)
+            pub.undeclare()
         time.sleep(0.5)
     print(json.dumps(out))
 

@@ -146,6 +146,8 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
         assert json.loads(probe.stdout) == {
             "no_certificate": "refused",
             "wrong_password": "refused",
+            f"adfq/{run}/weights": "matched",
+            f"adfq/{run}/transitions/1": "matched",
         }
         before = s["stats"]["replay/0"]["inserted"]
 
