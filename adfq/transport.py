@@ -4,7 +4,9 @@ Everything a service needs to talk to the others, and nothing about what it says
 made in `adfq.wire`). `Keys` spells the key expressions of DESIGN.md, all under
 `adfq/<run>/` so that two runs never mix. `zenoh_config` builds a config with explicit
 endpoints and multicast scouting off by default (unrelated runs on a LAN must not find each
-other). Traffic classes (`QoS`) follow the measurements in specs/transport.md: weights and
+other); a `Security` adds TLS (`tls/` endpoints only), mutual TLS, user/password and
+access-control entries (`adfq.access` makes it from the run config). Traffic classes
+(`QoS`) follow the measurements in specs/transport.md: weights and
 the learner-replay loop use BLOCK congestion control (never silently lost, real
 back-pressure) on their own priorities, transitions BLOCK on a lower one, stats DROP on yet
 another, because mixing BLOCK and DROP on one priority stalls the DROP traffic.
