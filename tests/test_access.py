@@ -345,3 +345,13 @@ def test_router_binds_loopback_unless_told_otherwise(secrets):
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0
         proc.stderr.close()
+
+
+def test_config_names_what_an_enabled_tls_or_auth_section_lacks():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="tls enabled: ca, cert, key must be set"):
+        load_config(None, ["transport.tls.enabled=true"])
+    with pytest.raises(ValidationError, match="dictionary_file or password_file"):
+        load_config(None, ["transport.auth.enabled=true"])
+    assert not access.secured(load_config(None, []).transport)
