@@ -7,7 +7,9 @@ standard deviation sigma^ADFQ; the online network is fitted with a Huber loss on
 Huber loss on rho = -log sigma (what the published experiments used) or, optionally, on sigma
 itself (as the text of 5.3 writes it). Only ``terminated`` ends the bootstrap: a time-limit
 truncation is not terminal. Per-sample priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ|
-feed prioritised replay. DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss``.
+feed prioritised replay. DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss``
+(``LeanDQNLoss``: the same loss, computed without its per-call TensorDict bookkeeping). Both
+call the target network through a copy bound to the target parameters (``_TargetNet``).
 
 Batch layout (``transition_tensordict`` builds it from the flat replay batch): ``observation``
 [B, *obs], ``action`` [B] int64, ``priority_weight`` [B] (optional importance weights), and under
@@ -16,6 +18,7 @@ Batch layout (``transition_tensordict`` builds it from the flat replay batch): `
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -36,11 +39,43 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ADFQLoss",
+    "LeanDQNLoss",
     "build_loss",
     "compute_loss",
     "make_target_updater",
     "transition_tensordict",
 ]
+
+
+class _TargetNet:
+    """A copy of the loss's network whose parameters are the loss's target parameters.
+
+    TorchRL keeps the target copy as parameters apart from any module and swaps them into the
+    value network for every target forward (``to_module``: eight swaps in and out per call for a
+    two-layer MLP). This copy holds the very target tensors instead, bound once, so a target
+    forward is a plain module call; the target updaters and ``LearnerCore.restore`` write those
+    tensors in place, which the copy sees. If the tensors are replaced (``loss.to(device)``),
+    the copy is bound again on its next call. Not an ``nn.Module`` attribute of the loss, so
+    ``parameters()``, ``state_dict()`` and ``.to()`` never see it twice.
+    """
+
+    def __init__(self, loss: LossModule, network: nn.Module) -> None:
+        memo: dict[int, object] = {}
+        self._value_network = copy.deepcopy(loss.value_network, memo)
+        self.net: nn.Module = memo[id(network)]  # type: ignore[assignment]
+        self._loss = loss
+        self._key = next(iter(loss.target_value_network_params.keys(True, True)))
+        self._bound: torch.Tensor | None = None
+
+    def __call__(self, obs: torch.Tensor):
+        """The target network's output for ``obs`` (what ``net(obs)`` returns), no grad."""
+        params = self._loss.target_value_network_params
+        first = params.get(self._key)
+        if first is not self._bound:
+            params.to_module(self._value_network)
+            self._bound = first
+        with torch.no_grad():
+            return self.net(obs)
 
 
 class ADFQLoss(LossModule):
@@ -100,6 +135,7 @@ class ADFQLoss(LossModule):
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         module = TensorDictModule(value_network, in_keys=["observation"], out_keys=["mu", "rho"])
         self.convert_to_functional(module, "value_network", create_target_params=True)
+        object.__setattr__(self, "_target", _TargetNet(self, value_network))
         self.gamma = gamma
         if not var_floor > 0:
             raise ValueError(f"var_floor must be > 0, got {var_floor}")
@@ -113,17 +149,6 @@ class ADFQLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # The ADFQ target is computed in closed form; there is no value estimator to forward to.
         return None
-
-    def _beliefs(
-        self, obs: torch.Tensor, params: TensorDictBase | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu, rho) [N, A] with the online parameters, or with ``params`` swapped in."""
-        if params is None:
-            # The module holds the online parameters themselves (shared with
-            # value_network_params), so no functional swap is needed on the hot path.
-            return self.value_network.module(obs)
-        with params.to_module(self.value_network, preserve_module_state=False):
-            return self.value_network.module(obs)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss terms and metrics for one minibatch (layout in the module docstring).
@@ -142,15 +167,15 @@ class ADFQLoss(LossModule):
         reward = tensordict.get(("next", keys.reward)).reshape(batch)
         terminated = tensordict.get(("next", keys.terminated)).reshape(batch).bool()
 
-        mu, rho = self._beliefs(obs)
+        # The module holds the online parameters themselves (shared with
+        # value_network_params), so no functional swap is needed.
+        mu, rho = self.value_network.module(obs)
         mu_sa = mu.gather(1, action).squeeze(1)
         rho_sa = rho.gather(1, action).squeeze(1)
 
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
-            t_mu, t_rho = self._beliefs(
-                torch.cat([obs, next_obs], dim=0), self.target_value_network_params
-            )
+            t_mu, t_rho = self._target(torch.cat([obs, next_obs], dim=0))
             t_var = torch.exp(-2.0 * t_rho).clamp_min(self.var_floor)
             post_mean, post_var = adfq_update(
                 t_mu[:batch].gather(1, action).squeeze(1),
@@ -192,6 +217,58 @@ class ADFQLoss(LossModule):
             batch_size=[],
         )
         return out
+
+
+class LeanDQNLoss(DQNLoss):
+    """TorchRL's ``DQNLoss`` (its parameters, target copy, updaters, keys and TD(0) estimator)
+    with a forward of plain tensor ops: the same loss, priorities and output.
+
+    ``DQNLoss.forward`` clones the batch, runs the ``QValueActor`` with the online parameters
+    swapped in, and again with the target parameters through the value estimator (double DQN:
+    twice more), about 1 ms of bookkeeping per update on CPU against a few hundred
+    microseconds of arithmetic. Here the online network is called directly (it holds the online
+    parameters) and the target through a ``_TargetNet``; the target is TD(0) as in
+    ``td0_return_estimate``: r + gamma * not_terminated * Q_target(s', a'), a' the target's
+    argmax (DQN) or the online network's (Double DQN). ``super().forward`` stays the reference
+    it is tested against.
+    """
+
+    def __init__(self, network: nn.Module, num_actions: int, *, double_dqn: bool) -> None:
+        actor = QValueActor(network, in_keys=["observation"], spec=Categorical(num_actions))
+        super().__init__(
+            actor,
+            loss_function="smooth_l1",
+            delay_value=True,
+            double_dqn=double_dqn,
+            action_space="categorical",
+        )
+        object.__setattr__(self, "_online", network)
+        object.__setattr__(self, "_target", _TargetNet(self, network))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Loss ``loss`` for one minibatch; writes |TD error|^2 [B, 1] into ``td_error``."""
+        keys = self.tensor_keys
+        action = tensordict.get(keys.action)
+        pred = self._online(tensordict.get("observation"))
+        pred = pred.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        with torch.no_grad():
+            next_obs = tensordict.get(("next", "observation"))
+            next_q = self._target(next_obs)
+            if self.double_dqn:
+                next_action = self._online(next_obs).argmax(dim=-1, keepdim=True)
+            else:
+                next_action = next_q.argmax(dim=-1, keepdim=True)
+            next_value = next_q.gather(-1, next_action)
+            reward = tensordict.get(("next", keys.reward))
+            terminated = tensordict.get(("next", keys.terminated))
+            gamma = self.value_estimator.gamma
+            target = (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
+            tensordict.set(keys.priority, (pred - target).pow(2).unsqueeze(-1), inplace=True)
+        loss = F.smooth_l1_loss(pred, target, reduction="none")
+        loss = self._reduce_loss(
+            loss, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict)
+        )
+        return TensorDict(loss=loss)
 
 
 def transition_tensordict(batch: dict[str, torch.Tensor] | TensorDictBase) -> TensorDictBase:
@@ -250,7 +327,8 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
         num_actions: |A|.
 
     Returns:
-        ``ADFQLoss`` or TorchRL ``DQNLoss`` (``double_dqn=True`` for Double DQN), Huber loss.
+        ``ADFQLoss`` or ``LeanDQNLoss``, a TorchRL ``DQNLoss`` (``double_dqn=True`` for Double
+        DQN), Huber loss.
     """
     algo = cfg.algo
     if algo.kind == "adfq":
@@ -262,14 +340,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             loss_on=algo.loss_on,
             huber_delta=algo.huber_delta,
         )
-    actor = QValueActor(network, in_keys=["observation"], spec=Categorical(num_actions))
-    loss = DQNLoss(
-        actor,
-        loss_function="smooth_l1",
-        delay_value=True,
-        double_dqn=algo.kind == "double_dqn",
-        action_space="categorical",
-    )
+    loss = LeanDQNLoss(network, num_actions, double_dqn=algo.kind == "double_dqn")
     loss.make_value_estimator(gamma=algo.gamma)
     return loss
 
@@ -299,9 +370,11 @@ def compute_loss(
     """
     out = loss(td)
     total = sum(v for k, v in out.items() if k.startswith("loss"))
-    metrics = {k: float(v.detach()) for k, v in out.items()}
+    names = [*out.keys(), "loss"]
+    # One stacked copy to floats instead of one sync per metric.
+    values = torch.stack([*(v.detach() for v in out.values()), total.detach()]).tolist()
+    metrics = dict(zip(names, values, strict=True))
     priority = td.get("td_error").detach().reshape(td.batch_size[0])
     if isinstance(loss, DQNLoss):
         priority = priority.sqrt()
-    metrics["loss"] = float(total.detach())
     return total, metrics, priority

@@ -16,6 +16,7 @@ No sockets, no threads; the Zenoh learner service wraps it.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ import gymnasium as gym
 import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
+from tensordict import TensorDictBase
 from torchrl.objectives import HardUpdate
 
 from adfq.atomic import write_durably
@@ -61,12 +63,15 @@ class LearnerCore:
         self.step = 0
         self.version = 0
 
-    def update(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, Any], torch.Tensor]:
+    def update(
+        self, batch: dict[str, torch.Tensor] | TensorDictBase
+    ) -> tuple[dict[str, Any], torch.Tensor]:
         """One optimisation step on a replay batch.
 
         Args:
-            batch: flat replay batch (see ``adfq.losses.transition_tensordict``), optionally
-                with ``priority_weight`` [B] and ``weights_version`` [B].
+            batch: flat replay batch (see ``adfq.losses.transition_tensordict``) or a TensorDict
+                already in the loss's layout (with ``next``), optionally with
+                ``priority_weight`` [B] and ``weights_version`` [B].
 
         Returns:
             (metrics: loss terms, grad_norm, step, version, policy_lag_mean/max;
@@ -75,22 +80,31 @@ class LearnerCore:
         Raises:
             FloatingPointError: when the loss is not finite (the step is not applied).
         """
-        td = transition_tensordict(batch).to(self.device)
+        td = batch if isinstance(batch, TensorDictBase) else transition_tensordict(batch)
+        if td.device != self.device and not (td.device is None and self.device.type == "cpu"):
+            td = td.to(self.device)  # replay batches are CPU tensors
         total, metrics, priorities = compute_loss(self.loss, td)
-        if not torch.isfinite(total):
-            raise FloatingPointError(f"non-finite loss {float(total)} at learner step {self.step}")
+        loss = metrics["loss"]
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {loss} at learner step {self.step}")
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        extra: dict[str, torch.Tensor] = {}
         clip = self.cfg.learner.grad_clip
         if clip > 0:
-            metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(self.params, clip))
+            extra["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, clip)
         self.optimizer.step()
         self.target_updater.step()
-        if "weights_version" in batch:
+        versions = batch.get("weights_version", None)
+        if versions is not None:
             # Lag of the data behind the weights this update started from.
-            lag = self.version - batch["weights_version"].to(torch.float64)
-            metrics["policy_lag_mean"] = float(lag.mean())
-            metrics["policy_lag_max"] = float(lag.max())
+            lag = self.version - versions.to(torch.float64)
+            extra["policy_lag_mean"] = lag.mean()
+            extra["policy_lag_max"] = lag.max()
+        if extra:
+            # One copy to floats for all of them (float64 keeps the grad norm's float32 bits).
+            values = torch.stack([v.detach().to(torch.float64) for v in extra.values()])
+            metrics.update(zip(extra, values.tolist(), strict=True))
         self.step += 1
         if self.step % self.cfg.learner.publish_every == 0:
             self.version += 1

@@ -203,3 +203,21 @@ def test_var_floor_clips_the_target_sigma_and_the_posterior():
     out = floored(transition_tensordict(batch))
     assert torch.allclose(out["target_mean"], post_mean.mean(), atol=1e-5)
     assert torch.allclose(out["target_sigma_mean"], post_var.sqrt().mean(), atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["dqn", "double_dqn"])
+def test_lean_dqn_forward_equals_torchrl_dqn_forward(kind):
+    """LeanDQNLoss computes TorchRL's DQNLoss.forward (loss and priorities), bit for bit, with a
+    target network apart from the online one and importance weights."""
+    _, _, loss, _ = _setup(kind)
+    loss.target_value_network_params.apply(lambda t: t.data.add_(0.05 * torch.randn_like(t)))
+    flags = torch.tensor([True, False, False, True, False, False])
+    weights = torch.linspace(0.2, 1.0, B)
+    batch = {**_batch(4, terminated=flags), "priority_weight": weights}
+    lean_td, ref_td = transition_tensordict(batch), transition_tensordict(batch)
+    lean = loss(lean_td)["loss"]
+    ref = DQNLoss.forward(loss, ref_td)["loss"]
+    assert torch.equal(lean, ref)
+    assert torch.equal(lean_td["td_error"], ref_td["td_error"])
+    lean.backward()
+    assert all(p.grad is not None for p in loss.value_network_params.values(True, True))
