@@ -427,8 +427,16 @@ class Launcher:
             f"{replay.get('gaps', 0)}) | learner step {learner.get('step', 0)} version "
             f"{learner.get('version', 0)} loss {_fmt(learner.get('loss'))} | actors "
             f"{steps_per_s:.0f} steps/s | eval {self.eval_summary()} | "
-            f"restarts {sum(c.restarts for c in self.children)}"
+            f"restarts {sum(c.restarts for c in self.children)}{self._refusals()}"
         )
+
+    def _refusals(self) -> str:
+        """The secured router's refusal counts (empty for an open run)."""
+        router = self.stats.get("router/0")
+        if router is None:
+            return ""
+        denied, refused = router.get("denied", 0), router.get("refused_connections", 0)
+        return f" | router refused {denied} messages, {refused} connections"
 
     def table(self):
         """The live status table: one row per service."""
@@ -443,7 +451,7 @@ class Launcher:
             if child.alive() and child.name in self.seen_tokens - self.tokens:
                 state = "no token"
             table.add_row(child.name, state, str(child.restarts), *self._describe(child, stats))
-        table.caption = f"last eval: {self.eval_summary()}   {self.reason}"
+        table.caption = f"last eval: {self.eval_summary()}{self._refusals()}   {self.reason}"
         return table
 
     def _describe(self, child: Child, s: dict[str, Any]) -> tuple[str, str]:
