@@ -83,6 +83,8 @@ def test_launch_two_actors_runs_to_its_budget(tmp_path):
     assert (run_dir / "config.toml").read_text().count('id = "adfq/StochasticCartPole-v0"') == 1
     assert (run_dir / "checkpoints" / "learner.safetensors").stat().st_size > 0
     assert (run_dir / "replay" / "replay.safetensors").stat().st_size > 0
+    for private in ("launch.json", "run.lock"):
+        assert (run_dir / private).stat().st_mode & 0o077 == 0, f"{private} is not owner-only"
 
     replay = stats_records(run_dir, "replay")
     assert replay[-1]["inserted"] >= 2500 and replay[-1]["rejected"] == 0
