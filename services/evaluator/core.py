@@ -30,10 +30,7 @@ from adfq.config import RunConfig
 from envs.protocols import EvalContext, EvalProtocol, lookup, run_protocol
 from services.evaluator.policy import NetworkPolicy, build_eval_network
 
-__all__ = ["EvalSchedule", "EvaluatorCore", "TRACKING_ENVS"]
-
-TRACKING_ENVS = ("adfq/ATTN-v0", "adfq/TargetTracking-v1")
-"""Env ids evaluated with the chapter-7 protocol (registered in ``envs.protocols``)."""
+__all__ = ["EvalSchedule", "EvaluatorCore"]
 
 
 class EvalSchedule:
