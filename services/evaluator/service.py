@@ -14,6 +14,8 @@ Each result goes out on ``metrics/eval`` and into the MCAP recording (``/metrics
 best by the protocol's headline metric is kept as ``checkpoints/best.safetensors`` (+ JSON).
 An evaluation that raises (a broken env, weights that do not fit) is logged, counted
 (``eval_errors``), published as a result with an ``error`` field, and the service goes on.
+Weights whose version is above the learner's reservation (``adfq.versions``) are refused and
+counted (``future_versions_refused``); the due point stays owed for real weights.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 
 from adfq import wire
 from adfq.transport import METRICS, declare_publisher, subscribe
+from adfq.versions import VersionCeiling
 from envs.protocols import EvaluationStopped
 from services.evaluator.best import BestCheckpoint, best_path
 from services.evaluator.core import EvalSchedule, EvaluatorCore
@@ -77,6 +80,7 @@ class EvaluatorService:
         self.evaluations = 0
         self.eval_errors = 0
         self.skipped_versions = 0
+        self.ceiling = VersionCeiling(shell.run_dir)
         self.last_error: str | None = None
         self.eval_cpu_s: float | None = None
 
@@ -130,6 +134,7 @@ class EvaluatorService:
             "evaluations": self.evaluations,
             "eval_errors": self.eval_errors,
             "skipped_versions": self.skipped_versions,
+            "future_versions_refused": self.ceiling.refused,
             "skipped_due": schedule.skipped if schedule is not None else 0,
             "env_steps": self.env_steps,
             "next_due_step": schedule.next_due if schedule is not None else None,
@@ -159,6 +164,14 @@ class EvaluatorService:
         data, self._weights = self._weights, None
         msg = self.shell.decode(data, wire.Weights, "weights")
         if msg is None:
+            return True
+        if not self.ceiling.allows(msg.version):  # forged: the due point stays owed
+            self.shell.log.warning(
+                "refused weights version %d: above the learner's reservation %d",
+                msg.version,
+                self.ceiling.ceiling,
+            )
+            self.schedule.next_due, self.schedule.skipped = owed
             return True
         cpu = time.process_time()
         try:
