@@ -64,12 +64,14 @@ class _TargetNet:
         self._value_network = copy.deepcopy(loss.value_network, memo)
         self.net: nn.Module = memo[id(network)]  # type: ignore[assignment]
         self._loss = loss
-        self._key = next(iter(loss.target_value_network_params.keys(True, True)))
+        self._key: object = None
         self._bound: torch.Tensor | None = None
 
     def __call__(self, obs: torch.Tensor):
         """The target network's output for ``obs`` (what ``net(obs)`` returns), no grad."""
         params = self._loss.target_value_network_params
+        if self._key is None:
+            self._key = next(iter(params.keys(True, True)))
         first = params.get(self._key)
         if first is not self._bound:
             params.to_module(self._value_network)

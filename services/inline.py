@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
+import torch
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from adfq.config import RunConfig, derive_seed
@@ -72,6 +73,29 @@ def _progress(progress: bool | Progress) -> tuple[Progress | None, bool]:
     return bar, True
 
 
+class _WeightsLink:
+    """What ``actor.set_weights(learner.state_dict(), learner.version)`` does, in one process:
+    the learner's online tensors copied in place into the actor's network, and the version.
+
+    The state-dict round trip (a CPU copy of every tensor, then ``load_state_dict``'s per-module
+    checks) costs about 0.1 ms per update on CPU, a tenth of a CartPole learner update; the
+    tensors and the result are the same, so runs stay bit for bit what they were.
+    """
+
+    def __init__(self, actor: ActorCore, learner: LearnerCore) -> None:
+        theirs, ours = actor.net.state_dict(), learner.net.state_dict()
+        if theirs.keys() != ours.keys():
+            raise ValueError("actor and learner networks differ")
+        self._actor, self._learner = actor, learner
+        self._pairs = [(theirs[k], ours[k]) for k in theirs]
+
+    def __call__(self) -> None:
+        with torch.no_grad():
+            for dst, src in self._pairs:
+                dst.copy_(src)
+        self._actor.version = self._learner.version
+
+
 def train(
     cfg: RunConfig,
     progress: bool | Progress = True,
@@ -97,6 +121,7 @@ def train(
     replay = ReplayCore(cfg.replay_schedule(), seed=derive_seed(cfg.seed, "replay"))
     evaluator = EvaluatorCore(cfg, factory)
     actor.set_weights(learner.state_dict(), learner.version)
+    publish = _WeightsLink(actor, learner)
     history = History()
     lc = cfg.learner
     schedule = EvalSchedule(cfg.evaluator.every_steps)
@@ -127,7 +152,7 @@ def train(
                 if cfg.replay.prioritized:
                     replay.update_priorities(indices, priorities)
                 if learner.version > actor.version:
-                    actor.set_weights(learner.state_dict(), learner.version)
+                    publish()
                 if learner.step % _TRAIN_LOG_EVERY == 0:
                     history.train.append({**metrics, "env_step": actor.env_steps})
             if schedule.due(actor.env_steps):
