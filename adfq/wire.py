@@ -230,6 +230,7 @@ TRANSITION_COLUMNS: dict[str, Array] = {
 truncated; only terminated stops the bootstrap), `weights_version` `[N]` int64, the version
 that chose each action."""
 
+
 def transition_rows(
     observation: Any,
     action: Any,
@@ -306,12 +307,18 @@ class SampleRequest:
     KIND: ClassVar[str] = "sample_request"
 
     request_id: int = rule(COUNT, "chosen by the learner, echoed in the reply")
-    batch_size: int = rule(Meta(int, low=1), "number of transitions wanted, >= 1")
+    batch_size: int = rule(Meta(int, low=1), "transitions per batch, >= 1")
+    batches: int = rule(
+        Meta(int, low=1),
+        "batches wanted; replay sends 1 to this many in one reply, as its rate "
+        "limiter allows, so the per-message cost is shared",
+    )
 
 
 @message_kind
 class SampleReply:
-    """A sampled batch from replay: what the loss reads, and the indices priorities go to."""
+    """Sampled batches from replay, `k x batch_size` rows (k <= the request's `batches`): what
+    the loss reads, and the indices priorities go to."""
 
     KIND: ClassVar[str] = "sample_reply"
 

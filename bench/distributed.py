@@ -125,9 +125,16 @@ class _Clock:
         return Rate(count / wall, count / cpu)
 
 
-def cartpole_cfg(run: str, num_actors: int = 1) -> RunConfig:
+UNLIMITED = ("replay.samples_per_insert=0", "learner.total_steps=1000000000")
+"""No rate limiter and no budget: replay takes and serves as fast as it can (parts 3 and 5)."""
+NO_EVAL = ("evaluator.every_steps=1000000000",)
+"""The inline trainer evaluates on a schedule; the distributed runs here have no evaluator."""
+
+
+def cartpole_cfg(run: str, num_actors: int = 1, extra: tuple[str, ...] = ()) -> RunConfig:
     """The CartPole preset (MLP 64, batch 32, replay 50k, min size 1000) under run name `run`."""
-    return load_config(None, [f"name={run}", f"actor.num_actors={num_actors}"], base="cartpole")
+    overrides = [f"name={run}", f"actor.num_actors={num_actors}", *extra]
+    return load_config(None, overrides, base="cartpole")
 
 
 def fmt(value: float | None, digits: int = 3) -> str:
@@ -310,7 +317,7 @@ class Bench:
     def transport(self) -> None:
         """Push batches into a replay subprocess, then let a learner subprocess train on it."""
         b = self.budget
-        cfg = cartpole_cfg("bench-xport")
+        cfg = cartpole_cfg("bench-xport", extra=UNLIMITED)
         self.log("in-process baselines: ReplayCore.add, encode->decode->add, LearnerCore.update")
         base = {
             "add": replay_add_rate(cfg, b.inproc_s, through_wire=False),

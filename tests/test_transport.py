@@ -202,7 +202,7 @@ def test_queries_callback_pull_and_error_replies(pair) -> None:
     worker = threading.Thread(target=answer_pulled)
     worker.start()
     try:
-        request = wire.encode(wire.SampleRequest(request_id=5, batch_size=32), RUN)
+        request = wire.encode(wire.SampleRequest(request_id=5, batch_size=32, batches=1), RUN)
         reply = None
         deadline = time.monotonic() + 10
         while reply is None and time.monotonic() < deadline:  # queryable declaration propagates

@@ -98,7 +98,7 @@ def all_messages() -> list[wire.Message]:
     return [
         transitions(),
         transitions(3, obs_shape=(3, 8, 8), uint8=True),
-        SampleRequest(request_id=2, batch_size=32),
+        SampleRequest(request_id=2, batch_size=32, batches=4),
         sample_reply(),
         NotReady(request_id=3, reason="replay holds 10 < min_size 100"),
         InsertAck(actor_id="1", incarnation="77", seq=-1, pending=0),
@@ -305,7 +305,7 @@ def test_out_of_range_values() -> None:
     expect(Problem.VALUE, upd, expected=PriorityUpdate)
     expect(Problem.VALUE, craft("transitions", transition_arrays(), seq="-1"))
     with pytest.raises(WireError):
-        wire.encode(SampleRequest(request_id=0, batch_size=0), RUN)
+        wire.encode(SampleRequest(request_id=0, batch_size=0, batches=1), RUN)
     with pytest.raises(WireError):
         wire.encode(transitions(), "")
 

@@ -61,20 +61,22 @@ class Prefetcher:
     """Background thread keeping sampled batches coming without a blocking round trip per update.
 
     Up to `in_flight` sample queries are outstanding at once (Reverb's
-    `max_in_flight_samples_per_worker`), and at most `depth` batches are in flight or decoded
-    and waiting, so the learner holds a bounded number of samples the replay's rate limiter
-    already granted. Replies are decoded here, off the training thread; `get` hands out the
-    sampled TensorDicts (`wire.SAMPLE_COLUMNS` layout) in the order they were asked for.
+    `max_in_flight_samples_per_worker`), each asking for `batches` batches in one reply, so the
+    per-message cost (query, sampling call, encode, decode) is shared by several updates. A new
+    query goes out only while at most `batches` decoded batches wait, so the learner holds a
+    bounded number of the samples the replay's rate limiter granted. Replies are decoded and
+    split here, off the training thread; `get` hands out TensorDicts of `batch_size` rows
+    (`wire.SAMPLE_COLUMNS` layout) in the order they were sampled.
     """
 
     def __init__(
-        self, shell: ServiceShell, batch_size: int, depth: int = 4, in_flight: int = 3
+        self, shell: ServiceShell, batch_size: int, batches: int = 16, in_flight: int = 2
     ) -> None:
         self.shell = shell
         self.batch_size = batch_size
-        self.depth = depth
+        self.batches = batches
         self.in_flight = in_flight
-        self.queue: queue.Queue[TensorDict] = queue.Queue(maxsize=depth)
+        self.queue: queue.Queue[TensorDict] = queue.Queue(maxsize=batches * (in_flight + 1))
         self.not_ready = 0
         self.last_reason = ""
         self.round_trips = 0
@@ -100,10 +102,10 @@ class Prefetcher:
             try:
                 while (
                     len(pending) < self.in_flight
-                    and len(pending) + self.queue.qsize() < self.depth
+                    and self.queue.qsize() <= self.batches
                     and time.monotonic() >= resume_at
                 ):
-                    request = wire.SampleRequest(next(self._ids), self.batch_size)
+                    request = wire.SampleRequest(next(self._ids), self.batch_size, self.batches)
                     pending.append(self._querier.get(payload=wire.encode(request, shell.run)))
                 if not pending:
                     shell.stop.wait(0.002)
@@ -125,7 +127,8 @@ class Prefetcher:
                 self.last_reason = reply.reason
                 resume_at = time.monotonic() + 0.02
             elif reply is not None:
-                self._put(reply.data)
+                for batch in reply.data.split(self.batch_size):
+                    self._put(batch)
 
     def _first_reply(self, replies: Any) -> bytes | None:
         """The first reply's bytes (None when none came or it was an error, which is logged)."""

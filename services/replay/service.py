@@ -2,8 +2,9 @@
 
 One thread owns the core, so it needs no locks: each turn of the loop drains the
 transition batches waiting on `transitions/*` and inserts them while the samples-per-insert
-rate limiter allows, answers the learner's sample queries on `replay/sample` (a batch and its
-indices, or `NotReady` with the reason), and applies priority updates.
+rate limiter allows, answers the learner's sample queries on `replay/sample` (as many of the
+batches asked for as the limiter allows, with their indices, in one reply; or `NotReady` with
+the reason), and applies priority updates.
 
 Flow control (Reverb's blocking insert): each inserted batch is acknowledged to its actor on
 `replay/acks/<actor>` (an `InsertAck` with the highest sequence number taken); an actor keeps
@@ -44,6 +45,8 @@ from services.runtime import Endpoints, ServiceShell, run_service
 SNAPSHOT_NAME = "replay.safetensors"
 HOLD_FACTOR = 4
 """Per actor, replay holds at most this many times `actor.max_in_flight` batches."""
+MAX_BATCHES_PER_REPLY = 16
+"""Most batches one sample reply carries, whatever a request asks for."""
 ACK_HEARTBEAT_S = 0.5
 """Seconds between repeats of every actor's latest acknowledgement."""
 
@@ -248,7 +251,8 @@ class ReplayService:
                 answer(query, key, None, error="malformed sample request")
                 continue
             size, min_size = len(self.core), self.core.min_size
-            if not self.core.can_sample(request.batch_size):
+            granted = self._grantable(request.batch_size, request.batches)
+            if not granted:
                 reason = (
                     f"replay holds {size} < min_size {min_size}"
                     if size < min_size
@@ -256,10 +260,17 @@ class ReplayService:
                 )
                 reply: wire.Message = wire.NotReady(request.request_id, reason)
             else:
-                batch, _ = self.core.sample(request.batch_size)
+                batch, _ = self.core.sample(granted * request.batch_size)
                 reply = wire.SampleReply(request.request_id, batch)
             answer(query, key, wire.encode(reply, self.shell.run))
         return count
+
+    def _grantable(self, batch_size: int, batches: int) -> int:
+        """How many of the `batches` batches asked for the rate limiter allows now (0 .. k)."""
+        for granted in range(min(batches, MAX_BATCHES_PER_REPLY), 0, -1):
+            if self.core.can_sample(granted * batch_size):
+                return granted
+        return 0
 
     def _prioritise(self) -> int:
         count = 0

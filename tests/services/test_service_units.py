@@ -14,7 +14,7 @@ from adfq.config import load_config
 from adfq.transport import CONTROL, declare_publisher, get_one, local_endpoint, open_session
 from services.actor.core import ActorCore
 from services.learner.core import LearnerCore
-from services.learner.service import LearnerService
+from services.learner.service import LearnerService, Prefetcher
 from services.replay.core import ReplayCore
 from services.replay.service import ReplayService
 from services.runtime import Endpoints, ServiceShell
@@ -109,7 +109,7 @@ def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
             reply = get_one(
                 client,
                 shell.keys.replay_sample,
-                wire.encode(wire.SampleRequest(1, 16), cfg.name),
+                wire.encode(wire.SampleRequest(1, 16, 1), cfg.name),
                 timeout=2.0,
             )
             return reply and wire.decode(reply, (wire.SampleReply, wire.NotReady), cfg.name)
@@ -136,6 +136,40 @@ def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
         shell.close()
         client.close()
     assert (tmp_path / "replay" / "replay.safetensors").exists()
+
+
+def test_replay_grants_what_the_limiter_allows_and_the_prefetcher_splits_it(tmp_path):
+    """Sample queries ask for several batches; replay sends as many as its rate limiter allows
+    in one reply, and the learner's prefetcher hands them out one batch at a time."""
+    endpoint = local_endpoint()
+    extra = ("replay.samples_per_insert=1", "replay.error_window=64", "replay.min_size=64")
+    cfg = _cfg(tmp_path, *extra)
+    shell = ServiceShell("replay", "0", cfg, tmp_path, Endpoints(listen=[endpoint]))
+    service = ReplayService(shell)
+    actor = ActorCore(cfg, 0, incarnation=0)
+    actor.set_weights(actor.net.state_dict(), 0)
+    service.core.add(torch.cat([actor.step_envs() for _ in range(120)]))
+    # 120 inserted x 1 - sampled - n >= 1 x 64 - 64: three batches of 32 now, none after them.
+    assert service._grantable(32, 16) == 3
+    thread = threading.Thread(target=service.run)
+    thread.start()
+    learner = ServiceShell("learner", "0", cfg, tmp_path, Endpoints(connect=[endpoint]))
+    try:
+        prefetch = Prefetcher(learner, 32, batches=2, in_flight=2)
+        got = [prefetch.get(timeout=20.0) for _ in range(3)]
+        assert all(b is not None and b.batch_size == (32,) for b in got)
+        assert set(got[0].flatten_keys(".").keys()) == set(wire.SAMPLE_COLUMNS)
+        deadline = time.monotonic() + 10
+        while prefetch.not_ready == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert service.core.sampled == 96 and prefetch.get(timeout=0.2) is None
+        assert "rate limiter" in prefetch.last_reason
+    finally:
+        learner.stop.set()
+        learner.close()
+        shell.stop.set()
+        thread.join(timeout=30)
+        shell.close()
 
 
 @pytest.mark.parametrize(
