@@ -53,9 +53,11 @@ class LearnerSettings:
     unchanged_penalty: float = -2.0
     """Added to the reward when the learner's state does not change, except in the stand state
     (the author's ``standup_Sym.lua``; without it lying still is the cheapest policy)."""
-    adfq_init_var: float = 1.0
-    """ADFQ initial belief variance (ours: one step's reward scale, so Thompson sampling
-    explores about as much as Boltzmann at τ = 0.3 does)."""
+    adfq_init_var: float = 0.15
+    """ADFQ initial belief variance (ours): Boltzmann at τ is the argmax of Q plus Gumbel noise
+    of scale τ, whose variance is π²τ²/6 = 0.148 at τ = 0.3, so Thompson sampling starts out
+    exploring as much as the Q-learners (measured at 850 steps, greedy successes of 15: 0 with
+    σ0² = 1, 2 with 0.1, 8 with 0.03)."""
     adfq_noise_var: float = 0.0
     """ADFQ TD-target noise σ_w² (deterministic simulation)."""
 
