@@ -8,8 +8,8 @@ storage: `wire.encode`, the replay log's append (zstd + write, to a temp folder)
 `next.observation` column (the actor would send observations [N + 1] when no episode ends in
 the batch), written and read with bare safetensors (none of the wire's checks, so its encode and
 decode are a lower bound), plus rebuilding that column on the replay side (`torch.cat`), since
-replay stores and samples both (TorchRL layout). Also the env steps/s of `ActorCore.step` alone, to put the saving
-in proportion: the fraction of the actor's time per batch it would save.
+replay stores and samples both (TorchRL layout). Also the CPU time of `ActorCore.step` per
+batch, to put the saving in proportion: the fraction of the actor's time it would save.
 
 Run: ``.venv/bin/python bench/obs_dedup.py [--repeats K]``.
 """
