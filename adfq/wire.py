@@ -414,7 +414,7 @@ def _rows(arrays: dict[str, np.ndarray]) -> TensorDict:
 
     n = next(iter(arrays.values())).shape[0]
     flat = {key: torch.from_numpy(value) for key, value in arrays.items()}
-    return TensorDict(flat, batch_size=[n]).unflatten_keys(".")
+    return TensorDict(flat, batch_size=[n], device="cpu").unflatten_keys(".")
 
 
 # --- the codec ------------------------------------------------------------------------------------

@@ -1,31 +1,32 @@
-"""Benchmark: the distributed actor-learner service against its in-process parts (issue 5).
+"""Benchmark: the distributed actor-learner service against its in-process parts and the inline
+trainer (issues 5 and 10).
 
 Measured side by side in one run, on this machine, over loopback Zenoh, with the services run
 exactly as a user runs them (`python -m services.cli <role>` subprocesses joining a Zenoh router
 that this process opens on a fresh loopback endpoint, as `adfq-train launch` does):
 
-1. one actor's env steps/s inside the service (real replay and learner subprocesses; from the
-   `env_steps` counter of its stats on `stats/actor/0`) vs the bare env loop (random actions,
-   gymnasium only) vs `ActorCore.step` in-process (inference, no transport);
-2. total steps/s into replay with 1 and with 2 actors (replay's `inserted` counter) vs the sum of
-   standalone in-process `ActorCore` loops measured alone (goal >= 0.8), with the CPU time of
-   every process over the window (`/proc/<pid>/stat`), to say which one limits throughput;
-3. transitions/s pushed through Zenoh into a real replay subprocess by a loop publishing
-   pre-built `TransitionBatch` messages (50 CartPole transitions, encoded each time) vs
-   `ReplayCore.add` of the same dicts in-process (and encode -> decode -> add in-process);
-4. weights propagation latency learner -> actor, p50/p95, for the CartPole MLP (64 hidden) and
-   the ATTN network (`attn` preset): encode + put here, receive + decode + `load_state_dict` in a
-   subprocess (`bench/_dist_sink.py`), same host clock (`time.time_ns`);
-5. learner updates/s fed over Zenoh (the real learner service against the replay subprocess of
-   3, pre-filled) vs fed in-process (`LearnerCore.update` on `ReplayCore.sample`) (goal >= 0.9);
-6. the policy-lag distribution of a short real `adfq-train launch --actors 2 --steps N` run,
-   from the learner's stats recorded in the run's MCAP files.
+A. learner-bound system (CartPole preset: one update per env step, samples per insert 32):
+   env steps/s into replay with replay + learner + one actor vs the inline trainer
+   (`services.inline.train`, after its warm-up; measured before and after the system, averaged)
+   on the same config (goal >= 0.95);
+B. actor-bound system (CartPole, `learner.train_freq=16`: one update per 16 env steps): the actor
+   service's env steps/s with one actor vs `ActorCore.step` in-process (goal >= 0.85), and env
+   steps/s into replay with two actors vs the inline trainer on the same config (goal >= 1.6);
+C. learner updates/s fed over Zenoh (the learner service against a replay subprocess pre-filled
+   by this process, no rate limiter) vs fed in-process (`LearnerCore.update` on
+   `ReplayCore.sample`), same batch size, same network: CartPole MLP 64 and ATTN (goal >= 0.9);
+   for CartPole also the transitions/s one publisher pushes into that replay;
+D. weights propagation latency learner -> actor, p50/p95, for the CartPole MLP and the ATTN
+   network: encode + put here, receive + decode + `load_state_dict` in a subprocess
+   (`bench/_dist_sink.py`), same host clock (goal for ATTN p50 < 20 ms);
+E. (`--lag` only) the policy-lag distribution of a short real `adfq-train launch --actors 2`.
 
-Thesis ch. 5 (deep ADFQ, Ape-X-style actors and replay); no equations. The machine's other load
-is printed with every CPU table: on a shared 2-core machine the ratios are only comparable
-within one run.
+Every window prints the CPU each process used and the whole machine's load: on a shared 2-core
+machine wall-clock ratios are only comparable within one run, and per-CPU-second ratios say
+what the code costs whatever else runs. Thesis ch. 5 (deep ADFQ, Ape-X-style actors and
+replay); no equations. The targets come first, as one table.
 
-Run: ``.venv/bin/python bench/distributed.py [--quick] [--keep DIR]``.
+Run: ``.venv/bin/python bench/distributed.py [--quick] [--lag] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from _dist_topology import (
@@ -93,13 +93,26 @@ class Budget:
     inproc_s: float
     window_s: float
     settle_s: float
+    inline_steps: int
     weights_messages: int
     launch_steps: int
 
 
-QUICK = Budget(inproc_s=2.0, window_s=5.0, settle_s=1.0, weights_messages=50, launch_steps=5000)
+QUICK = Budget(
+    inproc_s=2.0,
+    window_s=5.0,
+    settle_s=1.0,
+    inline_steps=800,
+    weights_messages=40,
+    launch_steps=5000,
+)
 DEFAULT = Budget(
-    inproc_s=5.0, window_s=12.0, settle_s=2.0, weights_messages=100, launch_steps=15000
+    inproc_s=4.0,
+    window_s=10.0,
+    settle_s=2.0,
+    inline_steps=2000,
+    weights_messages=80,
+    launch_steps=10000,
 )
 WARMUP_MESSAGES = 5
 """Weights messages sent before the measured ones (link set-up, first-touch allocations)."""
@@ -124,17 +137,35 @@ class _Clock:
         cpu = max(time.thread_time() - self.cpu0, 1e-9)
         return Rate(count / wall, count / cpu)
 
+    def elapsed(self) -> tuple[float, float]:
+        return time.perf_counter() - self.wall0, time.thread_time() - self.cpu0
 
-UNLIMITED = ("replay.samples_per_insert=0", "learner.total_steps=1000000000")
-"""No rate limiter and no budget: replay takes and serves as fast as it can (parts 3 and 5)."""
+
+UNLIMITED = (
+    "replay.samples_per_insert=0",
+    "replay.min_size=1000",
+    "learner.total_steps=1000000000",
+)
+"""No rate limiter and no budget: replay takes and serves as fast as it can (part C)."""
 NO_EVAL = ("evaluator.every_steps=1000000000",)
 """The inline trainer evaluates on a schedule; the distributed runs here have no evaluator."""
+LEARNER_BOUND = NO_EVAL
+"""The CartPole preset as it is: one update per env step, so the learner bounds both (A)."""
+ENV_BOUND = (*NO_EVAL, "learner.train_freq=16")
+"""One update per 16 env steps (samples per insert 2): the actors bound the system (B)."""
+
+
+def preset_cfg(
+    run: str, preset: str = "cartpole", num_actors: int = 1, extra: tuple[str, ...] = ()
+) -> RunConfig:
+    """A preset's config under run name `run` with `num_actors` actors and `extra` overrides."""
+    overrides = [f"name={run}", f"actor.num_actors={num_actors}", *extra]
+    return load_config(None, overrides, base=preset)
 
 
 def cartpole_cfg(run: str, num_actors: int = 1, extra: tuple[str, ...] = ()) -> RunConfig:
     """The CartPole preset (MLP 64, batch 32, replay 50k, min size 1000) under run name `run`."""
-    overrides = [f"name={run}", f"actor.num_actors={num_actors}", *extra]
-    return load_config(None, overrides, base="cartpole")
+    return preset_cfg(run, "cartpole", num_actors, extra)
 
 
 def fmt(value: float | None, digits: int = 3) -> str:
@@ -150,28 +181,8 @@ def ratio(num: float | None, den: float | None) -> float | None:
 # ---- in-process baselines ------------------------------------------------------------------
 
 
-def bare_env_rate(env_id: str, seconds: float, seed: int = 0) -> Rate:
-    """Env steps/s of a gymnasium-only loop with random actions (resets included)."""
-    import envs  # noqa: F401  (registers the project's env ids)
-
-    env = gym.make(env_id)
-    env.action_space.seed(seed)
-    env.reset(seed=seed)
-    steps, end = 0, time.perf_counter() + seconds
-    clock = _Clock()
-    while time.perf_counter() < end:
-        for _ in range(100):
-            _, _, term, trunc, _ = env.step(env.action_space.sample())
-            if term or trunc:
-                env.reset()
-        steps += 100
-    rate = clock.rate(steps)
-    env.close()
-    return rate
-
-
-def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float, encode: bool = False) -> Rate:
-    """Env steps/s of `ActorCore.step` in-process (optionally also `wire.encode` per message)."""
+def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float) -> Rate:
+    """Env steps/s of `ActorCore.step` in-process (inference and batching, no transport)."""
     core = ActorCore(cfg, actor_id, incarnation=1)
     core.set_weights(core.net.state_dict(), 0)
     for _ in range(200):
@@ -179,24 +190,49 @@ def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float, encode: bool 
     steps0, clock = core.env_steps, _Clock()
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
-        batch = core.step()
-        if encode and batch is not None:
-            wire.encode(batch, cfg.name)
+        core.step()
     return clock.rate(core.env_steps - steps0)
 
 
-def cartpole_batch(seed: int = 0) -> TensorDict:
-    """One pre-built message of `BATCH` CartPole-shaped transitions ([50, 4] float32 obs)."""
+def inline_rate(cfg: RunConfig, steps: int) -> Rate:
+    """Env steps/s of the inline trainer over `steps` env steps after its warm-up.
+
+    Two runs of `services.inline.train`, to `learning_starts` and to `learning_starts + steps`
+    env steps; the difference of their times is the learning part alone.
+    """
+    from services.inline import train
+
+    def timed(total: int) -> tuple[float, float]:
+        run_cfg = cfg.model_copy(
+            update={"learner": cfg.learner.model_copy(update={"total_steps": total})}
+        )
+        clock = _Clock()
+        train(run_cfg, progress=False)
+        return clock.elapsed()
+
+    start = cfg.learner.learning_starts
+    warm_wall, warm_cpu = timed(start)
+    wall, cpu = timed(start + steps)
+    return Rate(steps / max(wall - warm_wall, 1e-9), steps / max(cpu - warm_cpu, 1e-9))
+
+
+def random_batch(obs_shape: tuple[int, ...], seed: int = 0) -> TensorDict:
+    """One pre-built message of `BATCH` transitions with float32 observations of `obs_shape`."""
     rng = np.random.default_rng(seed)
     return wire.transition_rows(
-        observation=rng.normal(size=(BATCH, 4)).astype(np.float32),
+        observation=rng.normal(size=(BATCH, *obs_shape)).astype(np.float32),
         action=rng.integers(0, 2, BATCH).astype(np.int64),
         reward=np.ones(BATCH, np.float32),
-        next_observation=rng.normal(size=(BATCH, 4)).astype(np.float32),
+        next_observation=rng.normal(size=(BATCH, *obs_shape)).astype(np.float32),
         terminated=rng.random(BATCH) < 0.05,
         truncated=np.zeros(BATCH, bool),
         weights_version=np.zeros(BATCH, np.int64),
     )
+
+
+def cartpole_batch(seed: int = 0) -> TensorDict:
+    """One pre-built message of `BATCH` CartPole-shaped transitions ([50, 4] float32 obs)."""
+    return random_batch((4,), seed)
 
 
 def encode_batch(data: TensorDict, run: str, seq: int, env_id: str) -> bytes:
@@ -226,10 +262,10 @@ def learner_inproc_rate(cfg: RunConfig, seconds: float, fill: int) -> Rate:
     obs_space, num_actions = env_spaces(cfg)
     replay = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
     for seq in range(fill // BATCH):
-        replay.add(cartpole_batch(seq), "bench", "1", seq)
+        replay.add(random_batch(obs_space.shape, seq), "bench", "1", seq)
     torch.manual_seed(cfg.seed)
     learner = LearnerCore(cfg, obs_space, num_actions)
-    for _ in range(20):
+    for _ in range(10):
         learner.update(replay.sample(cfg.learner.batch_size)[0])
     step0, clock = learner.step, _Clock()
     end = time.perf_counter() + seconds
@@ -261,71 +297,73 @@ class Bench:
     def _services(self, run_dir: Path, roles: list[tuple[str, str]]) -> list[Service]:
         return [start_service(role, sid, run_dir, self.endpoint) for role, sid in roles]
 
-    # (1) + (2)
-    def topology(self) -> None:
-        """Replay + learner + 1 actor, then a second actor joins; rates and CPU per window."""
+    def system(self, cfg: RunConfig, windows: tuple[int, ...]) -> dict[int, dict[str, Any]]:
+        """Replay + learner + actors of `cfg`; one measurement window per actor count."""
         b = self.budget
-        cfg = cartpole_cfg("bench-topo", num_actors=2)
-        self.log("in-process baselines: bare env, ActorCore (actor 0, actor 1), + encode")
-        base = {
-            "bare": bare_env_rate(cfg.env.id, b.inproc_s),
-            "core0": actor_core_rate(cfg, 0, b.inproc_s),
-            "core1": actor_core_rate(cfg, 1, b.inproc_s),
-            "core0_encode": actor_core_rate(cfg, 0, b.inproc_s, encode=True),
-        }
-        self.results["actor_base"] = base
         run_dir = self.root / cfg.name
         write_config(cfg, run_dir)
         watcher = StatsWatcher(self.session, cfg.name)
-        services = self._services(run_dir, [("replay", "0"), ("learner", "0"), ("actor", "0")])
+        services = self._services(run_dir, [("replay", "0"), ("learner", "0")])
+        out: dict[int, dict[str, Any]] = {}
         try:
-            self.log("topology: replay + learner + actor 0 starting")
-            watcher.wait_until("actor/0", "env_steps", 0, services, START_TIMEOUT_S)
-            watcher.wait_until("learner/0", "step", 0, services, START_TIMEOUT_S)
-            time.sleep(b.settle_s)
-            w1 = measure_window(services, b.window_s)
-            one = self._topology_rates(watcher, w1, 1)
-            self.log(f"1 actor: {fmt(one['actors'][0])} steps/s; starting actor 1")
-            services += self._services(run_dir, [("actor", "1")])
-            watcher.wait_until("actor/1", "env_steps", 0, services, START_TIMEOUT_S)
-            time.sleep(b.settle_s)
-            w2 = measure_window(services, b.window_s)
-            two = self._topology_rates(watcher, w2, 2)
-            self.log(f"2 actors: replay inserts {fmt(two['inserted'])}/s")
+            for n in windows:
+                started = len([s for s in services if s.name.startswith("actor/")])
+                services += self._services(run_dir, [("actor", str(i)) for i in range(started, n)])
+                self.log(f"{cfg.name}: {n} actor(s) starting")
+                for i in range(n):
+                    watcher.wait_until(f"actor/{i}", "env_steps", 0, services, START_TIMEOUT_S)
+                watcher.wait_until("learner/0", "step", 0, services, START_TIMEOUT_S)
+                time.sleep(b.settle_s)
+                w = measure_window(services, b.window_s)
+                out[n] = {
+                    "actors": [
+                        watcher.rate(f"actor/{i}", "env_steps", w.t0_ns, w.t1_ns) for i in range(n)
+                    ],
+                    "inserted": watcher.rate("replay/0", "inserted", w.t0_ns, w.t1_ns),
+                    "learner": watcher.rate("learner/0", "step", w.t0_ns, w.t1_ns),
+                    "window": w,
+                }
+                self.log(f"{cfg.name}: {n} actor(s), replay inserts {fmt(out[n]['inserted'])}/s")
         finally:
-            codes = stop_services(services)
+            out_codes = stop_services(services)
             watcher.close()
-        self.results["topology"] = {1: one, 2: two, "exit_codes": codes}
+        self.results.setdefault("exit_codes", {})[cfg.name] = out_codes
+        return out
 
-    @staticmethod
-    def _topology_rates(watcher: StatsWatcher, w: Window, actors: int) -> dict[str, Any]:
-        return {
-            "actors": [
-                watcher.rate(f"actor/{i}", "env_steps", w.t0_ns, w.t1_ns) for i in range(actors)
-            ],
-            "actor_steps_per_s_stat": [
-                statistics.fmean(watcher.values(f"actor/{i}", "steps_per_s", w.t0_ns, w.t1_ns))
-                for i in range(actors)
-            ],
-            "swaps": [watcher.rate(f"actor/{i}", "swaps", w.t0_ns, w.t1_ns) for i in range(actors)],
-            "inserted": watcher.rate("replay/0", "inserted", w.t0_ns, w.t1_ns),
-            "learner": watcher.rate("learner/0", "step", w.t0_ns, w.t1_ns),
-            "window": w,
-        }
+    # (A)
+    def learner_bound(self) -> None:
+        """Replay + learner + one actor at one update per env step vs the inline trainer."""
+        cfg = cartpole_cfg("bench-lb", extra=LEARNER_BOUND)
+        half = self.budget.inline_steps // 2
+        self.log("inline trainer (learner-bound config), first half")
+        before = inline_rate(cfg, half)
+        system = self.system(cfg, (1,))
+        self.log("inline trainer (learner-bound config), second half")
+        after = inline_rate(cfg, half)
+        inline = Rate((before.wall + after.wall) / 2, (before.cpu + after.cpu) / 2)
+        self.results["learner_bound"] = {"inline": inline, "system": system[1]}
 
-    # (3) + (5)
-    def transport(self) -> None:
-        """Push batches into a replay subprocess, then let a learner subprocess train on it."""
+    # (B)
+    def env_bound(self) -> None:
+        """Actor service vs ActorCore (one actor), two actors vs the inline trainer."""
         b = self.budget
-        cfg = cartpole_cfg("bench-xport", extra=UNLIMITED)
-        self.log("in-process baselines: ReplayCore.add, encode->decode->add, LearnerCore.update")
-        base = {
-            "add": replay_add_rate(cfg, b.inproc_s, through_wire=False),
-            "wire_add": replay_add_rate(cfg, b.inproc_s, through_wire=True),
-            "learner": learner_inproc_rate(
-                cfg, b.inproc_s, fill=10 * cfg.replay_schedule().min_size
-            ),
-        }
+        cfg = cartpole_cfg("bench-eb", num_actors=2, extra=ENV_BOUND)
+        inline_cfg = cartpole_cfg("bench-eb-inline", extra=ENV_BOUND)
+        self.log("in-process: ActorCore.step, inline trainer (actor-bound config)")
+        core = actor_core_rate(cfg, 0, b.inproc_s)
+        inline = inline_rate(inline_cfg, b.inline_steps)
+        system = self.system(cfg, (1, 2))
+        self.results["env_bound"] = {"core": core, "inline": inline, "system": system}
+
+    # (C)
+    def learner_fed(self, preset: str) -> None:
+        """A replay subprocess filled from here, then a learner subprocess trains on it."""
+        b = self.budget
+        cfg = preset_cfg(f"bench-fed-{preset}", preset, extra=UNLIMITED)
+        fill = 2 * (cfg.replay.min_size or 1000)
+        self.log(f"{preset}: in-process LearnerCore.update on ReplayCore.sample")
+        base = learner_inproc_rate(cfg, b.inproc_s, fill)
+        obs_shape = env_spaces(cfg)[0].shape
         run_dir = self.root / cfg.name
         write_config(cfg, run_dir)
         watcher = StatsWatcher(self.session, cfg.name)
@@ -333,50 +371,44 @@ class Bench:
         publisher = declare_publisher(
             self.session, Keys(cfg.name).transitions("bench"), TRANSITIONS
         )
-        data = cartpole_batch()
+        data = random_batch(obs_shape)
         sent = [0]
 
-        def publish(seconds: float) -> None:
+        def publish(seconds: float, pause: float = 0.0) -> None:
             end = time.perf_counter() + seconds
             while time.perf_counter() < end:
                 publisher.put(encode_batch(data, cfg.name, sent[0], cfg.env.id))
                 sent[0] += 1
+                time.sleep(pause)
 
+        result: dict[str, Any] = {"base": base}
         try:
-            self.log("replay subprocess starting")
+            self.log(f"{preset}: replay subprocess starting")
             watcher.wait_until("replay/0", "uptime_s", 0, services, START_TIMEOUT_S)
             if not wait_for_subscribers(publisher, 30.0):
                 raise TimeoutError("replay did not subscribe to transitions")
-            publish(b.settle_s)
-            put_t0 = time.perf_counter()
-            sent0 = sent[0]
-            wx = measure_window(services, b.window_s, work=publish)
-            put_rate = (sent[0] - sent0) * BATCH / (time.perf_counter() - put_t0)
-            inserted = watcher.rate("replay/0", "inserted", wx.t0_ns, wx.t1_ns)
-            deadline = time.monotonic() + 30.0
-            while (
-                int(watcher.latest("replay/0").get("inserted", 0)) < sent[0] * BATCH
-                and time.monotonic() < deadline
-            ):
-                time.sleep(0.2)
-            time.sleep(1.5)  # one more stats period, for the final counters
-            final = watcher.latest("replay/0")
-            self.results["transport"] = {
-                "base": base,
-                "put_rate": put_rate,
-                "inserted_rate": inserted,
-                "sent": sent[0] * BATCH,
-                "inserted": int(final.get("inserted", 0)),
-                "gaps": int(final.get("gaps", 0)),
-                "window": wx,
-            }
-            self.log(f"transport: {fmt(inserted)} transitions/s; learner subprocess starting")
+            if preset == "cartpole":  # the transport part: push as fast as one publisher can
+                publish(b.settle_s)
+                put_t0, sent0 = time.perf_counter(), sent[0]
+                wx = measure_window(services, b.window_s, work=publish)
+                result["transport"] = {
+                    "put_rate": (sent[0] - sent0) * BATCH / (time.perf_counter() - put_t0),
+                    "inserted_rate": watcher.rate("replay/0", "inserted", wx.t0_ns, wx.t1_ns),
+                    "add": replay_add_rate(cfg, b.inproc_s, through_wire=False),
+                    "wire_add": replay_add_rate(cfg, b.inproc_s, through_wire=True),
+                    "window": wx,
+                }
+            deadline = time.monotonic() + 120.0
+            while int(watcher.latest("replay/0").get("inserted", 0)) < fill:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"replay holds fewer than {fill} transitions")
+                publish(0.2, pause=0.005)
+            self.log(f"{preset}: learner subprocess starting")
             services += self._services(run_dir, [("learner", "0")])
             watcher.wait_until("learner/0", "step", 0, services, START_TIMEOUT_S)
             time.sleep(b.settle_s)
             wl = measure_window(services, b.window_s)
-            self.results["learner"] = {
-                "base": base["learner"],
+            result |= {
                 "zenoh": watcher.rate("learner/0", "step", wl.t0_ns, wl.t1_ns),
                 "idle_s": watcher.latest("learner/0").get("idle_s"),
                 "window": wl,
@@ -385,9 +417,10 @@ class Bench:
             publisher.undeclare()
             codes = stop_services(services)
             watcher.close()
-        self.results["transport"]["exit_codes"] = codes
+        self.results.setdefault("exit_codes", {})[cfg.name] = codes
+        self.results.setdefault("learner_fed", {})[preset] = result
 
-    # (4)
+    # (D)
     def weights(self) -> None:
         """Weights latency learner -> actor for the MLP and the ATTN network."""
         b = self.budget
@@ -456,7 +489,7 @@ class Bench:
             }
         self.results["weights"] = results
 
-    # (6)
+    # (E)
     def policy_lag(self) -> None:
         """A real `adfq-train launch --actors 2 --steps N`; the learner's recorded lag stats."""
         b = self.budget
@@ -543,116 +576,159 @@ def _goal(q: float | None, goal: float) -> str:
     return "-" if q is None else ("yes" if q >= goal else "no")
 
 
-def print_results(bench: Bench, failures: dict[str, str]) -> None:
-    """Print every table of the results gathered (failed parts are named)."""
-    console, r = bench.console, bench.results
-    if "actor_base" in r and "topology" in r:
-        base, topo = r["actor_base"], r["topology"]
-        w1 = topo[1]["window"]
-        svc = Rate(topo[1]["actors"][0], per_cpu(topo[1]["actors"][0], w1.cpu_cores["actor/0"]))
-        t = Table(title="(1) one actor: env steps/s (CartPole, MLP 64, epsilon-greedy)")
-        for col in (
-            "loop",
-            "steps/s",
-            "steps/CPU-s",
-            "vs bare env",
-            "vs ActorCore",
-            "vs ActorCore per CPU-s",
-        ):
-            t.add_column(col, justify="right" if col != "loop" else "left")
-        rows = [
-            ("bare env loop (gymnasium, random actions)", base["bare"]),
-            ("ActorCore.step in-process (inference)", base["core0"]),
-            ("ActorCore.step + wire.encode in-process", base["core0_encode"]),
-            ("actor service (replay + learner running)", svc),
-        ]
-        for name, value in rows:
-            t.add_row(
-                name,
-                fmt(value.wall),
-                fmt(value.cpu),
-                fmt(ratio(value.wall, base["bare"].wall)),
-                fmt(ratio(value.wall, base["core0"].wall)),
-                fmt(ratio(value.cpu, base["core0"].cpu)),
-            )
-        t.caption = (
-            "actor service: env_steps counter of stats/actor/0 over the window (its mean "
-            f"reported steps_per_s {fmt(topo[1]['actor_steps_per_s_stat'][0])}, weights swaps "
-            f"{fmt(topo[1]['swaps'][0])}/s); CPU-s: CPU time of the loop's thread (in-process) "
-            "or of the whole actor process (service)"
+def print_targets(bench: Bench) -> None:
+    """The issue-10 targets: figure, baseline, ratio (wall and per CPU second), goal."""
+    r = bench.results
+    t = Table(title="targets (issue 10), measured side by side in this run")
+    for col in (
+        "target",
+        "distributed",
+        "in-process / inline",
+        "ratio",
+        "ratio per CPU-s",
+        "goal",
+        "met",
+    ):
+        t.add_column(col, justify="left" if col == "target" else "right")
+
+    def row(name: str, dist: Rate | None, base: Rate | None, goal: float) -> None:
+        if dist is None or base is None:
+            t.add_row(name, "-", "-", "-", "-", f">= {goal}", "-")
+            return
+        q = ratio(dist.wall, base.wall)
+        t.add_row(
+            name,
+            fmt(dist.wall),
+            fmt(base.wall),
+            fmt(q),
+            fmt(ratio(dist.cpu, base.cpu)),
+            f">= {goal}",
+            _goal(q, goal),
         )
-        console.print(t)
-        t = Table(title="(2) steps/s into replay vs standalone ActorCore loops (goal >= 0.8)")
+
+    for preset, label in (("cartpole", "CartPole MLP 64"), ("attn", "ATTN")):
+        fed = r.get("learner_fed", {}).get(preset)
+        svc = None
+        if fed and "zenoh" in fed:
+            svc = Rate(fed["zenoh"], per_cpu(fed["zenoh"], fed["window"].cpu_cores["learner/0"]))
+        row(
+            f"learner updates/s over Zenoh vs in-process ({label})",
+            svc,
+            fed["base"] if fed else None,
+            0.9,
+        )
+    lb = r.get("learner_bound")
+    if lb:
+        s, w = lb["system"], lb["system"]["window"]
+        cores = sum(w.cpu_cores[k] for k in w.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
+        row(
+            "env steps/s, learner-bound (CartPole, 1 update/step, 1 actor) vs inline",
+            Rate(s["inserted"], per_cpu(s["inserted"], cores)),
+            lb["inline"],
+            0.95,
+        )
+    eb = r.get("env_bound")
+    if eb:
+        one, two = eb["system"][1], eb["system"][2]
+        w1, w2 = one["window"], two["window"]
+        row(
+            "actor service env steps/s (1 actor, actor-bound) vs ActorCore.step",
+            Rate(one["actors"][0], per_cpu(one["actors"][0], w1.cpu_cores["actor/0"])),
+            eb["core"],
+            0.85,
+        )
+        cores = sum(w2.cpu_cores[k] for k in w2.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
+        row(
+            "env steps/s, 2 actors, actor-bound (CartPole, train_freq 16) vs inline",
+            Rate(two["inserted"], per_cpu(two["inserted"], cores)),
+            eb["inline"],
+            1.6,
+        )
+    weights = r.get("weights", {}).get("attn")
+    if weights and weights["total"]:
+        p50 = percentile(weights["total"], 0.5)
+        t.add_row(
+            "weights learner -> actor p50 (ATTN), ms",
+            fmt(p50),
+            "",
+            "",
+            "",
+            "< 20",
+            "yes" if p50 < 20 else "no",
+        )
+    t.caption = (
+        "ratio: wall-clock rates; ratio per CPU-s: the rates per CPU second of the processes "
+        "doing the work (the learner process, the actor process, or replay + learner + actors "
+        "for the system rows; the in-process loop's thread), what the ratio would be with a "
+        "core each. Inline: services.inline.train after its warm-up, evaluations off."
+    )
+    bench.console.print(t)
+
+
+SYSTEM_ROLES = ("replay", "learner", "actor")
+
+
+def print_results(bench: Bench, failures: dict[str, str]) -> None:
+    """Print the targets, then every detail table of the results gathered."""
+    console, r = bench.console, bench.results
+    print_targets(bench)
+    for key, title in (("learner_bound", "(A) learner-bound"), ("env_bound", "(B) actor-bound")):
+        if key not in r:
+            continue
+        systems = r[key]["system"]
+        systems = {1: systems} if key == "learner_bound" else systems
+        t = Table(title=f"{title} system: rates over each window (per second)")
         for col in (
             "actors",
-            "per actor (service)",
+            "env steps/s per actor",
             "replay inserts/s",
-            "sum standalone",
-            "ratio",
-            "goal met",
-            "ratio per actor CPU-s",
             "learner updates/s",
-            "weights swaps/s per actor",
+            "inline env steps/s (same config)",
         ):
             t.add_column(col, justify="right")
-        standalone = {1: [base["core0"]], 2: [base["core0"], base["core1"]]}
-        for n in (1, 2):
-            row, w = topo[n], topo[n]["window"]
-            alone = sum(x.wall for x in standalone[n])
-            alone_cpu = statistics.fmean(x.cpu for x in standalone[n])
-            actor_cores = sum(w.cpu_cores[f"actor/{i}"] for i in range(n))
-            q = ratio(row["inserted"], alone)
+        for n, row in systems.items():
             t.add_row(
                 str(n),
                 " + ".join(fmt(a) for a in row["actors"]),
                 fmt(row["inserted"]),
-                fmt(alone),
-                fmt(q),
-                _goal(q, 0.8),
-                fmt(ratio(per_cpu(row["inserted"], actor_cores), alone_cpu)),
                 fmt(row["learner"]),
-                " + ".join(fmt(a) for a in row["swaps"]),
+                fmt(r[key]["inline"].wall),
             )
-        t.caption = (
-            "ratio per actor CPU-s: replay inserts per CPU second of the actor processes, "
-            "over standalone steps per CPU second (what the ratio would be with a core per actor)"
-        )
         console.print(t)
-        for n in (1, 2):
-            w = topo[n]["window"]
-            console.print(cpu_table(f"(2) CPU over the {n}-actor window", w))
-            console.print(f"  -> {limiting_process(w)}")
-    if "transport" in r:
-        x = r["transport"]
-        wx = x["window"]
-        t = Table(title="(3) transitions/s one publisher pushes into replay (50 per message)")
-        for col in ("path", "transitions/s", "per CPU-s", "vs in-process add"):
-            t.add_column(col, justify="right" if col != "path" else "left")
-        add = x["base"]["add"]
-        bench_name = next(k for k in wx.cpu_cores if k.startswith("bench"))
-        for name, value in (
-            ("ReplayCore.add in-process", add),
-            ("encode -> decode -> ReplayCore.add in-process", x["base"]["wire_add"]),
-            (
-                "publisher put rate (encode + Zenoh put)",
-                Rate(x["put_rate"], per_cpu(x["put_rate"], wx.cpu_cores[bench_name])),
-            ),
-            (
-                "replay service inserts (Zenoh, subprocess)",
-                Rate(x["inserted_rate"], per_cpu(x["inserted_rate"], wx.cpu_cores["replay/0"])),
-            ),
-        ):
-            t.add_row(name, fmt(value.wall), fmt(value.cpu), fmt(ratio(value.wall, add.wall)))
-        t.caption = (
-            f"delivered {x['inserted']}/{x['sent']} transitions after the window, gaps "
-            f"{x['gaps']}; per CPU-s: of the loop's thread, the publishing process, or the "
-            "replay process"
-        )
-        console.print(t)
-        console.print(cpu_table("(3) CPU over the transport window", wx))
-        console.print(f"  -> {limiting_process(wx)}")
+        for n, row in systems.items():
+            console.print(cpu_table(f"{title}, {n} actor(s): CPU over the window", row["window"]))
+            console.print(f"  -> {limiting_process(row['window'])}")
+    for preset, fed in r.get("learner_fed", {}).items():
+        if "transport" in fed:
+            x = fed["transport"]
+            wx = x["window"]
+            t = Table(title="(C) transitions/s one publisher pushes into replay (50 per message)")
+            for col in ("path", "transitions/s", "per CPU-s", "vs in-process add"):
+                t.add_column(col, justify="right" if col != "path" else "left")
+            add = x["add"]
+            bench_name = next(k for k in wx.cpu_cores if k.startswith("bench"))
+            for name, value in (
+                ("ReplayCore.add in-process", add),
+                ("encode -> decode -> ReplayCore.add in-process", x["wire_add"]),
+                (
+                    "publisher put rate (encode + Zenoh put)",
+                    Rate(x["put_rate"], per_cpu(x["put_rate"], wx.cpu_cores[bench_name])),
+                ),
+                (
+                    "replay service inserts (Zenoh, subprocess)",
+                    Rate(x["inserted_rate"], per_cpu(x["inserted_rate"], wx.cpu_cores["replay/0"])),
+                ),
+            ):
+                t.add_row(name, fmt(value.wall), fmt(value.cpu), fmt(ratio(value.wall, add.wall)))
+            t.caption = "publisher without flow control: replay drops what exceeds its hold bound"
+            console.print(t)
+        if "window" in fed:
+            console.print(cpu_table(f"(C) {preset}: CPU over the learner window", fed["window"]))
+            console.print(
+                f"  -> {limiting_process(fed['window'])}; learner prefetch wait {fed['idle_s']} s"
+            )
     if "weights" in r:
-        t = Table(title="(4) weights propagation learner -> actor (ms, same host clock)")
+        t = Table(title="(D) weights propagation learner -> actor (ms, same host clock)")
         for col in (
             "network",
             "bytes",
@@ -684,35 +760,6 @@ def print_results(bench: Bench, failures: dict[str, str]) -> None:
             )
         t.caption = "total = encode + put + transit + decode + load_state_dict in the subprocess"
         console.print(t)
-    if "learner" in r:
-        lr = r["learner"]
-        wl = lr["window"]
-        t = Table(title="(5) learner updates/s (CartPole MLP 64, batch 32; goal >= 0.9)")
-        for col in ("fed", "updates/s", "updates/CPU-s", "ratio", "goal met", "ratio per CPU-s"):
-            t.add_column(col, justify="right" if col != "fed" else "left")
-        base = lr["base"]
-        svc = Rate(lr["zenoh"], per_cpu(lr["zenoh"], wl.cpu_cores["learner/0"]))
-        q = ratio(svc.wall, base.wall)
-        t.add_row(
-            "in-process (LearnerCore.update on ReplayCore.sample)",
-            fmt(base.wall),
-            fmt(base.cpu),
-            "1",
-            "",
-            "1",
-        )
-        t.add_row(
-            "over Zenoh (learner service <- replay service)",
-            fmt(svc.wall),
-            fmt(svc.cpu),
-            fmt(q),
-            _goal(q, 0.9),
-            fmt(ratio(svc.cpu, base.cpu)),
-        )
-        t.caption = f"learner service prefetch wait so far: {lr['idle_s']} s"
-        console.print(t)
-        console.print(cpu_table("(5) CPU over the learner window", wl))
-        console.print(f"  -> {limiting_process(wl)}")
     if "lag" in r:
         lag = r["lag"]
         ws = lag["windows"]
@@ -720,7 +767,7 @@ def print_results(bench: Bench, failures: dict[str, str]) -> None:
         p50s = [float(v["policy_lag_p50"]) for v in ws]
         p95s = [float(v["policy_lag_p95"]) for v in ws]
         maxes = [float(v.get("policy_lag_max") or v["policy_lag_p95"]) for v in ws]
-        t = Table(title="(6) policy lag (learner version - acting version), launch --actors 2")
+        t = Table(title="(E) policy lag (learner version - acting version), launch --actors 2")
         for col in ("statistic", "over all 1-s windows", "last window"):
             t.add_column(col, justify="right" if col != "statistic" else "left")
         t.add_row("mean", fmt(statistics.fmean(means)), fmt(means[-1]))
@@ -742,7 +789,8 @@ def print_results(bench: Bench, failures: dict[str, str]) -> None:
 def main() -> None:
     """Parse `--quick` / `--keep`, run every part, print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="a 1-2 minute version")
+    parser.add_argument("--quick", action="store_true", help="a 2-3 minute version")
+    parser.add_argument("--lag", action="store_true", help="also a short launch's policy lag")
     parser.add_argument("--keep", type=Path, default=None, help="keep run folders in this folder")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -753,11 +801,14 @@ def main() -> None:
         root.mkdir(parents=True, exist_ok=True)
         bench = Bench(budget, root, console)
         parts: list[tuple[str, Callable[[], None]]] = [
-            ("(1)+(2) actors", bench.topology),
-            ("(3)+(5) transport and learner", bench.transport),
-            ("(4) weights latency", bench.weights),
-            ("(6) policy lag", bench.policy_lag),
+            ("(C) learner fed, CartPole", lambda: bench.learner_fed("cartpole")),
+            ("(A) learner-bound system", bench.learner_bound),
+            ("(D) weights latency", bench.weights),
+            ("(B) actor-bound system", bench.env_bound),
+            ("(C) learner fed, ATTN", lambda: bench.learner_fed("attn")),
         ]
+        if args.lag:
+            parts.append(("(E) policy lag", bench.policy_lag))
         failures: dict[str, str] = {}
         started = time.monotonic()
         try:

@@ -107,7 +107,7 @@ class ActorCore:
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self._finished: list[dict[str, Any]] = []
-        self._pending: list[TensorDict] = []
+        self._pending: list[tuple[torch.Tensor, ...]] = []
         self._pending_count = 0
         self.seq = 0
         self._rate_t0 = time.perf_counter()
@@ -135,6 +135,10 @@ class ActorCore:
 
     def step_envs(self) -> TensorDict:
         """Act once in every env; the transitions of this step, [E] (layout in module doc)."""
+        return wire.transition_rows(*self._act())
+
+    def _act(self) -> tuple[torch.Tensor, ...]:
+        """Act once in every env: the `wire.transition_rows` arguments of this step, [E] each."""
         obs = _observations(self._obs)
         with torch.no_grad():
             actions = self.policy(self.net(obs), self.global_step)
@@ -153,15 +157,14 @@ class ActorCore:
             else:
                 self._obs[i] = o
         self.env_steps += len(self.envs)
-        n = len(self.envs)
-        return wire.transition_rows(
-            observation=obs,
-            action=actions.long(),
-            reward=torch.tensor(rewards, dtype=torch.float32),
-            next_observation=_observations(next_obs),
-            terminated=torch.tensor(terms),
-            truncated=torch.tensor(truncs),
-            weights_version=torch.full((n,), self.version, dtype=torch.int64),
+        return (
+            obs,
+            actions.long(),
+            torch.tensor(rewards, dtype=torch.float32),
+            _observations(next_obs),
+            torch.tensor(terms),
+            torch.tensor(truncs),
+            torch.full((len(self.envs),), self.version, dtype=torch.int64),
         )
 
     def _end_episode(self, i: int, truncated: bool) -> None:
@@ -182,7 +185,7 @@ class ActorCore:
 
     def step(self) -> wire.TransitionBatch | None:
         """``step_envs`` and buffer; a batch once ``transitions_per_message`` are ready."""
-        self._pending.append(self.step_envs())
+        self._pending.append(self._act())
         self._pending_count += len(self.envs)
         if self._pending_count >= self.cfg.actor.transitions_per_message:
             return self.flush()
@@ -193,7 +196,9 @@ class ActorCore:
         next sequence number and oldest weights version (None if nothing is buffered)."""
         if not self._pending:
             return None
-        data = torch.cat(self._pending) if len(self._pending) > 1 else self._pending[0]
+        # One TensorDict per message, not per step: the steps' columns are joined first.
+        columns = zip(*self._pending, strict=True)
+        data = wire.transition_rows(*(torch.cat(column) for column in columns))
         self._pending = []
         self._pending_count = 0
         batch = wire.TransitionBatch(

@@ -27,6 +27,8 @@ from services.actor.core import ActorCore
 from services.actor.outbox import Outbox
 from services.runtime import Endpoints, ServiceShell, run_service
 
+POLL_EVERY_S = 0.001
+"""Between env steps, new weights and acknowledgements are looked for at most this often."""
 FLUSH_WAIT_S = 3.0
 """On stop, how long the actor waits for replay to acknowledge its last batches."""
 
@@ -97,11 +99,15 @@ class ActorService:
         """Act until stopped; the partial batch is sent on the way out."""
         shell = self.shell
         self._wait_for_first_weights()
+        polled = 0.0
         while not shell.stop.is_set():
-            sample = self.weights_in.recv(timeout=0)
-            if sample is not None:
-                self._adopt(sample.payload.to_bytes())
-            self._read_acks(timeout=0)
+            now = time.monotonic()
+            if now - polled >= POLL_EVERY_S or self.outbox.full:
+                polled = now
+                sample = self.weights_in.recv(timeout=0)
+                if sample is not None:
+                    self._adopt(sample.payload.to_bytes())
+                self._read_acks(timeout=0)
             if self.outbox.full:
                 self._wait_for_room()
             else:
