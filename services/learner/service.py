@@ -18,6 +18,7 @@ weights.
 from __future__ import annotations
 
 import itertools
+import math
 import queue
 import threading
 import time
@@ -25,6 +26,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import zenoh
 from tensordict import TensorDict
@@ -37,6 +39,8 @@ from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
 CHECKPOINT_NAME = "learner.safetensors"
+REPLY_BYTES = 1 << 20
+"""Observation bytes a sample reply aims at (`batches_per_reply`)."""
 QUERY_TIMEOUT_S = 5.0
 """How long a sample query waits for replay's answer."""
 
@@ -55,6 +59,16 @@ def env_spaces(cfg):
         return env.observation_space, int(env.action_space.n)
     finally:
         env.close()
+
+
+def batches_per_reply(obs_space, batch_size: int) -> int:
+    """Batches one sample reply carries: about `REPLY_BYTES` of observations, 1 to 16.
+
+    Small batches share the per-message cost; large ones (ATTN: 0.8 MB a batch) go one per
+    reply, so no decode of many megabytes holds the interpreter while the learner trains.
+    """
+    obs_bytes = math.prod(obs_space.shape) * np.dtype(obs_space.dtype).itemsize
+    return max(1, min(16, REPLY_BYTES // max(1, 2 * obs_bytes * batch_size)))
 
 
 class Prefetcher:
@@ -189,7 +203,9 @@ class LearnerService:
         self._unpublished = False
         self.publish_weights()
         self.weights_queryable = shell.own(serve(shell.session, keys.weights, self._serve_latest))
-        self.prefetch = Prefetcher(shell, cfg.learner.batch_size)
+        self.prefetch = Prefetcher(
+            shell, cfg.learner.batch_size, batches_per_reply(obs_space, cfg.learner.batch_size)
+        )
         self._last_checkpoint = time.monotonic()
         self._metrics: dict = {}
         self._lags: list[int] = []
