@@ -103,7 +103,7 @@ def main() -> None:
     """Parse options, run the rounds, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="env steps per run")
-    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds")
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds")
     args = parser.parse_args()
     if args.steps <= LEARNING_STARTS:
         raise SystemExit(f"--steps: must be > {LEARNING_STARTS} (got {args.steps})")
