@@ -29,6 +29,9 @@ from services.runtime import Endpoints, ServiceShell, run_service
 
 POLL_EVERY_S = 0.001
 """Between env steps, new weights and acknowledgements are looked for at most this often."""
+ROOM_WAIT_S = 0.005
+"""While the outbox is full, how long one wait for an acknowledgement lasts before the loop
+looks at the weights again (keep-latest: a version not looked at soon may be superseded)."""
 FLUSH_WAIT_S = 3.0
 """On stop, how long the actor waits for replay to acknowledge its last batches."""
 
@@ -138,7 +141,7 @@ class ActorService:
     def _wait_for_room(self) -> None:
         """Block (briefly) on replay's acknowledgements; resend when replay went silent."""
         start = time.monotonic()
-        self._read_acks(timeout=0.05)
+        self._read_acks(timeout=ROOM_WAIT_S)
         self._resend_if_due()
         self.waited_s += time.monotonic() - start
 

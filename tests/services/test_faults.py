@@ -22,7 +22,8 @@ from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
-BUDGET = 2500
+BUDGET = 6000
+"""Long enough that the run is still going when replay is killed (a run does ~400 steps/s)."""
 
 
 def _stats(state, role_id):
@@ -42,8 +43,9 @@ def _forge_future_weights(state) -> int:
         zeros = {k: torch.zeros_like(v) for k, v in real.state_dict.items()}
         forged = wire.Weights(10**9, real.learner_step, zeros)
         publisher = declare_publisher(session, keys.weights, WEIGHTS)
-        for _ in range(5):
+        for _ in range(10):  # spread out: an actor keeps only the latest weights message
             publisher.put(wire.encode(forged, state["run"]))
+            time.sleep(0.1)
         publisher.undeclare()
         return forged.version
     finally:
