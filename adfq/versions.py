@@ -14,16 +14,12 @@ import os
 import time
 from pathlib import Path
 
-__all__ = ["HIGH_WATER_NAME", "VERSION_BLOCK", "VersionCeiling", "reserve_versions"]
+from adfq.rundir import RunDir
 
-HIGH_WATER_NAME = "versions-reserved.json"
+__all__ = ["VERSION_BLOCK", "VersionCeiling", "reserve_versions"]
+
 VERSION_BLOCK = 10_000
 """Versions reserved at a time in the high-water file."""
-
-
-def high_water_path(run_dir: Path) -> Path:
-    """Where a run's version reservation lives (beside the learner's checkpoint)."""
-    return run_dir / "checkpoints" / HIGH_WATER_NAME
 
 
 def reserve_versions(path: Path, above: int) -> int:
@@ -61,7 +57,7 @@ class VersionCeiling:
     """
 
     def __init__(self, run_dir: Path, refresh_s: float = 0.5) -> None:
-        self.path = high_water_path(run_dir)
+        self.path = RunDir(run_dir).high_water
         self.refresh_s = refresh_s
         self.ceiling = reserved_versions(self.path)
         self._read_at = time.monotonic()

@@ -30,12 +30,15 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
 from adfq import wire
 from adfq.recording import read_messages, recording_files
+from adfq.rundir import RunDir
+from adfq.stats import ActorStats, LearnerStats, ReplayStats, parse_stats
 from adfq.transport import Keys, open_session, subscribe
 
 console = Console()
@@ -53,10 +56,10 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
-def final_stats(run_dir: Path, role: str) -> dict[str, dict]:
-    """Each service of `role`'s last recorded stats, by 'role/id'."""
+def final_stats(run_dir: Path, role: str) -> dict[str, Any]:
+    """Each service of `role`'s last recorded stats, by 'role/id', as its stats model."""
     last: dict[str, tuple[int, dict]] = {}
-    for path in recording_files(run_dir / "recordings"):
+    for path in recording_files(RunDir(run_dir).recordings):
         if not path.name.startswith(f"{role}-"):
             continue
         for topic, time_ns, values in read_messages(path):
@@ -64,21 +67,21 @@ def final_stats(run_dir: Path, role: str) -> dict[str, dict]:
                 name = topic.removeprefix("/stats/")
                 if name not in last or time_ns >= last[name][0]:
                     last[name] = (time_ns, values)
-    return {name: values for name, (_, values) in last.items()}
+    parsed = {name: parse_stats(role, values) for name, (_, values) in last.items()}
+    return {name: stats for name, stats in parsed.items() if stats is not None}
 
 
-def uncounted_loss(actors: dict[str, dict], replay: dict) -> dict[str, int]:
+def uncounted_loss(actors: dict[str, ActorStats], replay: ReplayStats) -> dict[str, int]:
     """Per actor: messages of its last incarnation neither inserted nor counted at replay."""
-    tracks = replay.get("actors", {})
     loss = {}
     for stats in actors.values():
-        actor_id = str(stats["actor_id"])
-        track = tracks.get(actor_id, {})
-        if str(track.get("incarnation")) != str(stats["incarnation"]):
-            loss[actor_id] = int(stats["seq"])
+        actor_id = str(stats.actor_id)
+        track = replay.actors.get(actor_id, {})
+        if str(track.get("incarnation")) != str(stats.incarnation):
+            loss[actor_id] = stats.seq
             continue
         seen = track["last_seq"] + 1
-        loss[actor_id] = max(int(stats["seq"]) - seen, 0)
+        loss[actor_id] = max(stats.seq - seen, 0)
     return loss
 
 
@@ -108,12 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     started = time.monotonic()
     try:
-        while not (run_dir / "launch.json").exists():
+        while not RunDir(run_dir).launch_state.exists():
             if proc.poll() is not None:
                 console.print(f"[red]launch exited {proc.returncode}; see {out}/launch.log")
                 return 1
             time.sleep(0.5)
-        state = json.loads((run_dir / "launch.json").read_text())
+        state = json.loads(RunDir(run_dir).launch_state.read_text())
         rows = _watch(proc, run_dir, state, interval, started)
     finally:
         if proc.poll() is None:
@@ -127,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _watch(proc, run_dir: Path, state: dict, interval: float, started: float) -> list[dict]:
     keys = Keys(state["run"])
-    latest: dict[str, dict] = {}
+    latest: dict[str, Any] = {}
     rows: list[dict] = []
     with open_session("peer", [], [state["endpoint"]]) as session:
         inbox = subscribe(session, keys.stats_all, capacity=4096)
@@ -138,7 +141,9 @@ def _watch(proc, run_dir: Path, state: dict, interval: float, started: float) ->
                     msg = wire.decode(sample.payload.to_bytes(), wire.Stats, state["run"])
                 except wire.WireError:
                     continue
-                latest[f"{msg.role}/{msg.service_id}"] = msg.values
+                stats = parse_stats(msg.role, msg.values)
+                if stats is not None:
+                    latest[f"{msg.role}/{msg.service_id}"] = stats
             if time.monotonic() >= next_sample:
                 next_sample += interval
                 rows.append(_sample(run_dir, latest, time.monotonic() - started))
@@ -148,23 +153,27 @@ def _watch(proc, run_dir: Path, state: dict, interval: float, started: float) ->
     return rows
 
 
-def _sample(run_dir: Path, latest: dict[str, dict], t: float) -> dict:
+def _sample(run_dir: Path, latest: dict[str, Any], t: float) -> dict:
     try:
-        services = json.loads((run_dir / "launch.json").read_text())["services"]
+        services = json.loads(RunDir(run_dir).launch_state.read_text())["services"]
     except (OSError, ValueError):
         services = {}
-    replay = latest.get("replay/0", {})
-    learner = latest.get("learner/0", {})
-    row = {
-        "t_s": round(t, 1),
-        "replay_size": replay.get("size"),
-        "inserted": replay.get("inserted"),
-        "insert_per_s": replay.get("insert_per_s"),
-        "gaps": replay.get("gaps"),
-        "dropped": replay.get("dropped_over_window"),
-        "updates_per_s": learner.get("updates_per_s"),
-        "learner_step": learner.get("step"),
-    }
+    replay, learner = latest.get("replay/0"), latest.get("learner/0")
+    row: dict[str, Any] = {"t_s": round(t, 1)}
+    if isinstance(replay, ReplayStats):
+        row |= {
+            "replay_size": replay.size,
+            "inserted": replay.inserted,
+            "insert_per_s": replay.insert_per_s,
+            "gaps": replay.gaps,
+            "dropped": replay.dropped_over_window,
+        }
+    else:
+        row |= dict.fromkeys(("replay_size", "inserted", "insert_per_s", "gaps", "dropped"))
+    if isinstance(learner, LearnerStats):
+        row |= {"updates_per_s": learner.updates_per_s, "learner_step": learner.step}
+    else:
+        row |= dict.fromkeys(("updates_per_s", "learner_step"))
     for name, info in services.items():
         row[f"rss_mb:{name}"] = rss_mb(info["pid"]) if info.get("pid") else None
         row[f"restarts:{name}"] = info.get("restarts")
@@ -194,23 +203,23 @@ def _check(rows: list[dict], run_dir: Path, capacity: int, slack: float) -> dict
             continue
         growth[name] = {"warm_mb": round(warm[0], 1), "end_mb": round(warm[-1], 1)}
         growth[name]["ok"] = warm[-1] <= warm[0] * (1 + slack) + EXTRA_RSS_MB
-    replay = final_stats(run_dir, "replay").get("replay/0", {})
+    replay = final_stats(run_dir, "replay").get("replay/0") or ReplayStats()
     loss = uncounted_loss(final_stats(run_dir, "actor"), replay)
     verdict = {
         "samples": len(rows),
         "replay_full_at_s": full_at,
         "rss": growth,
         "uncounted_loss": loss,
-        "gaps": replay.get("gaps"),
-        "dropped_over_window": replay.get("dropped_over_window"),
-        "inserted": replay.get("inserted"),
+        "gaps": replay.gaps,
+        "dropped_over_window": replay.dropped_over_window,
+        "inserted": replay.inserted,
     }
     verdict["ok"] = bool(
         growth
         and all(g["ok"] for g in growth.values())
         and loss
         and not any(loss.values())
-        and replay.get("dropped_over_window") == 0
+        and replay.dropped_over_window == 0
     )
     return verdict
 

@@ -140,6 +140,7 @@ class Router:
 
     def _publish(self) -> None:
         from adfq import wire
+        from adfq.stats import RouterStats, publish_values
 
         while not self._stop.wait(1.0):
             values: dict = {"secured": self.secured}
@@ -151,7 +152,8 @@ class Router:
                     refused_connections=sum(refused.values()),
                     refused_connections_by=refused,
                 )
-            msg = wire.Stats("router", "0", time.time_ns(), values)
+            stats = RouterStats(**values)
+            msg = wire.Stats("router", "0", time.time_ns(), publish_values(stats))
             try:
                 self._declared[1].put(wire.encode(msg, self.run))
             except Exception:  # the session closing under the thread ends it
@@ -202,8 +204,9 @@ def monitor_security(secrets: Path | None, run_dir: Path | None):
     from adfq.access import session_security
     from adfq.certs import MONITOR
     from adfq.config import load_config
+    from adfq.rundir import RunDir
 
-    saved = run_dir / "config.toml" if run_dir is not None else None
+    saved = RunDir(run_dir).config if run_dir is not None else None
     if secrets is not None:
         cfg = load_config(None, secrets_overrides(secrets))
     elif saved is not None and saved.is_file():
@@ -219,9 +222,10 @@ def monitor_security(secrets: Path | None, run_dir: Path | None):
 
 def make_run_secrets(run_dir: Path, num_actors: int) -> Path:
     """`launch --secure`: a CA, certificates and passwords in `<run>/secrets` (0700)."""
-    folder = run_dir / "secrets"
+    from adfq.rundir import RunDir
+
+    folder = RunDir(run_dir).ensure_secrets()
     if not (folder / CA_CERT).exists():
-        run_dir.mkdir(parents=True, exist_ok=True)
         make_secrets(folder, default_identities(num_actors))
     return folder
 

@@ -72,8 +72,9 @@ def _load(
     from pydantic import ValidationError
 
     from adfq.config import format_validation_error, load_config
+    from adfq.rundir import RunDir
 
-    saved = run_dir / "config.toml" if run_dir is not None else None
+    saved = RunDir(run_dir).config if run_dir is not None else None
     resumed = saved is not None and saved.exists()
     if config is not None and not resumed and not config.is_file():
         typer.echo(f"--config: {config} is not a TOML file", err=True)
@@ -115,8 +116,8 @@ def _run_service(
     """Validate (and on first use save) the run config, then run one service until SIGTERM."""
     import importlib
 
-    from adfq.config import dump_toml
-    from services.runtime import CONFIG_FILE, Endpoints
+    from adfq.rundir import RunDir
+    from services.runtime import Endpoints
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)], run_dir)
     connect, listen, mode = endpoints
@@ -128,9 +129,8 @@ def _run_service(
         )
         raise typer.Exit(2)
     check_service_credentials(cfg, role, str(actor_id))
-    if not (run_dir / CONFIG_FILE).exists():
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
+    if not RunDir(run_dir).has_config():
+        RunDir(run_dir).write_config_once(cfg)
     where = Endpoints(connect=list(connect or []), listen=list(listen or []), mode=mode)
     main = importlib.import_module(f"services.{role}.service").main
     if role == "actor":
@@ -192,9 +192,11 @@ def launch(
     """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
     import time
 
+    from adfq.rundir import RunDir
+
     overrides = [*_launch_overrides(overrides, env, steps), *secrets_overrides(secrets)]
     if resume:
-        if run_dir is None or not (run_dir / "config.toml").exists():
+        if run_dir is None or not RunDir(run_dir).has_config():
             typer.echo("--resume: needs --run-dir of an existing run (with config.toml)", err=True)
             raise typer.Exit(2)
         cfg = _load(None, overrides, run_dir)
@@ -203,7 +205,7 @@ def launch(
         cfg = _load(config, overrides, preset=preset)
         if run_dir is None:
             run_dir = Path(cfg.run_dir or "runs") / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if (run_dir / "config.toml").exists():
+        if RunDir(run_dir).has_config():
             typer.echo(f"--run-dir: {run_dir} holds a run already; add --resume", err=True)
             raise typer.Exit(2)
         if secure and secrets is None:
@@ -332,11 +334,12 @@ def status(
     """List the services alive in a run, with their latest stats."""
     import json
 
+    from adfq.rundir import RunDir
     from services.status import show_status
 
     if run_dir is not None:
         try:
-            state = json.loads((run_dir / "launch.json").read_text())
+            state = json.loads(RunDir(run_dir).launch_state.read_text())
         except (FileNotFoundError, json.JSONDecodeError) as err:
             typer.echo(f"--run-dir: no launch.json in {run_dir} ({err})", err=True)
             raise typer.Exit(2) from err
@@ -415,14 +418,14 @@ def _saved_policy(run_dir: Path):
     from safetensors.torch import load_file
 
     import envs  # noqa: F401
-    from services.learner.service import checkpoint_path
+    from adfq.rundir import RunDir
     from services.reproduce.tracking import NetworkPolicy
 
     cfg = _load(None, None, run_dir)
     if not cfg.env.id.startswith(("adfq/ATTN", "adfq/TargetTracking")):
         typer.echo(f"--run-dir: render-episode draws tracking runs; this run is {cfg.env.id}")
         raise typer.Exit(2)
-    path = checkpoint_path(run_dir)
+    path = RunDir(run_dir).checkpoint
     if not path.exists():
         typer.echo(f"--run-dir: no learner checkpoint at {path}", err=True)
         raise typer.Exit(2)

@@ -21,6 +21,8 @@ from typing import Annotated, Any
 
 import typer
 
+from adfq.rundir import RunDir
+
 __all__ = ["command", "evaluate_run", "format_table"]
 
 HIDDEN = {"protocol", "headline", "version", "step"}
@@ -34,13 +36,10 @@ def _fail(message: str) -> typer.Exit:
 
 def _checkpoint_file(run_dir: Path, checkpoint: str) -> tuple[Path, str]:
     """(file, label) of ``--checkpoint``."""
-    from services.evaluator.best import best_path
-    from services.learner.service import checkpoint_path
-
     if checkpoint == "best":
-        return best_path(run_dir), "best"
+        return RunDir(run_dir).best, "best"
     if checkpoint == "latest":
-        return checkpoint_path(run_dir), "latest"
+        return RunDir(run_dir).checkpoint, "latest"
     path = Path(checkpoint)
     return path, path.stem
 
@@ -134,7 +133,7 @@ def evaluate_run(
     from adfq.config import format_validation_error, load_config
     from envs.protocols import EvalContext, lookup, run_protocol
 
-    saved = run_dir / "config.toml"
+    saved = RunDir(run_dir).config
     if not run_dir.is_dir():
         raise _fail(f"--run-dir: {run_dir} is not a folder")
     if not saved.is_file():
@@ -200,11 +199,11 @@ def evaluate_run(
         f"{meta.get('version', '-')}, env step {step if step is not None else '-'}), headline "
         f"{result['headline']}"
     )
-    out = run_dir / f"evaluation-{label}"
-    out.with_suffix(".json").write_text(json.dumps(record, indent=1))
-    out.with_suffix(".md").write_text(f"# {title}\n\n{format_table(columns)}")
+    out_json, out_md = RunDir(run_dir).evaluation(label), RunDir(run_dir).evaluation(label, ".md")
+    out_json.write_text(json.dumps(record, indent=1))
+    out_md.write_text(f"# {title}\n\n{format_table(columns)}")
     _print_table(title, columns)
-    typer.echo(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.md')}")
+    typer.echo(f"wrote {out_json} and {out_md}")
     return record
 
 

@@ -29,11 +29,20 @@ from typing import Any
 import zenoh
 
 from adfq import access, wire
-from adfq.config import RunConfig, dump_toml
+from adfq.config import RunConfig
+from adfq.rundir import ConfigMismatch, RunDir
+from adfq.stats import (
+    ActorStats,
+    LearnerStats,
+    ReplayStats,
+    RouterStats,
+    fmt,
+    model_for,
+    parse_stats,
+)
 from adfq.transport import Keys, local_endpoint, subscribe, watch_alive
 from services.access_cli import Router
 from services.runlock import GENERATION_ENV, RunFolderBusy, RunLock
-from services.runtime import CONFIG_FILE
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
 BACKOFF_START_S = 1.0
@@ -88,7 +97,6 @@ class Child:
         return self.proc is not None and self.proc.poll() is None
 
 
-BUDGET_FILE = "budget.json"
 BUDGET_SAVE_S = 2.0
 """Seconds between saves of the budget's progress to the run folder."""
 
@@ -121,16 +129,14 @@ class Budget:
             "elapsed_s": round(time.monotonic() - self.started, 1),
             "inserted": self.inserted,
         }
-        tmp = run_dir / f".{BUDGET_FILE}.tmp"
-        tmp.write_text(json.dumps(record))
-        tmp.replace(run_dir / BUDGET_FILE)
+        RunDir(run_dir).write_budget(json.dumps(record))
 
     @classmethod
     def resumed(cls, run_dir: Path, steps: int | None, minutes: float | None) -> Budget:
         """The saved budget of a run, with `steps` / `minutes` given on the command line
         replacing the saved limits (the minutes already used still count)."""
         try:
-            saved = json.loads((run_dir / BUDGET_FILE).read_text())
+            saved = json.loads(RunDir(run_dir).budget.read_text())
         except (OSError, ValueError):
             saved = {}
         elapsed = float(saved.get("elapsed_s", 0.0))
@@ -175,25 +181,36 @@ class Launcher:
         num_actors: actor processes to start.
         budget: when to end the run by itself.
         live: draw the rich live table (else print a status line every few seconds).
+        resume: a resume (a config saved in the folder may be replaced by `cfg`).
+
+    Raises:
+        ConfigMismatch: the folder holds a different config and this is not a resume.
     """
 
     def __init__(
-        self, cfg: RunConfig, run_dir: Path, num_actors: int, budget: Budget, live: bool
+        self,
+        cfg: RunConfig,
+        run_dir: Path,
+        num_actors: int,
+        budget: Budget,
+        live: bool,
+        resume: bool = False,
     ) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
+        self.folder = RunDir(run_dir)
         self.budget = budget
         self.live = live
         self.keys = Keys(cfg.name)
         self.stop = threading.Event()
-        self.stats: dict[str, dict[str, Any]] = {}
+        self.stats: dict[str, Any] = {}
+        """The latest stats of each 'role/id', parsed into its role's model (`adfq.stats`)."""
         self.last_eval: dict[str, Any] = {}
         self.reason = ""
         self.exit_code = 0
         self.budget_spent = False
         self._budget_saved = 0.0
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
+        self.folder.write_config_once(cfg, resume=resume)
         secured = access.secured(cfg.transport)
         self.endpoint = local_endpoint("tls" if cfg.transport.tls.enabled else "tcp")
         self.router = Router(cfg, [self.endpoint])
@@ -210,7 +227,7 @@ class Launcher:
                 role,
                 sid,
                 service_argv(role, sid, run_dir, self.endpoint, secured),
-                run_dir / "logs" / f"{role}-{sid}.log",
+                self.folder.service_log(role, sid),
             )
             for role, sid in roles
         ]
@@ -231,10 +248,7 @@ class Launcher:
                 for c in self.children
             },
         }
-        tmp = self.run_dir / "launch.json.tmp"
-        tmp.touch(mode=0o600)
-        tmp.write_text(json.dumps(state, indent=2))
-        tmp.replace(self.run_dir / "launch.json")
+        self.folder.write_launch_state(json.dumps(state, indent=2))
 
     def run(self) -> int:
         """Run until the budget is spent or a signal arrives; returns the exit code."""
@@ -255,8 +269,7 @@ class Launcher:
     def _tick(self) -> None:
         self._collect()
         self._supervise()
-        inserted = int(self.stats.get("replay/0", {}).get("inserted", 0))
-        spent = self.budget.spent(inserted)
+        spent = self.budget.spent(self._replay().inserted)
         if time.monotonic() - self._budget_saved >= BUDGET_SAVE_S:
             self._budget_saved = time.monotonic()
             self.budget.save(self.run_dir)
@@ -290,7 +303,9 @@ class Launcher:
             except wire.WireError:
                 continue
             name = f"{msg.role}/{msg.service_id}"
-            self.stats[name] = msg.values
+            parsed = parse_stats(msg.role, msg.values)
+            if parsed is not None:
+                self.stats[name] = parsed
             child = self._by_name.get(name)
             if child is not None and child.alive():
                 child.ready, child.start_failures = True, 0
@@ -366,14 +381,13 @@ class Launcher:
         self.alive_in.close()
         self.router.close()
         self.budget.save(self.run_dir)
-        summary = self.run_dir / "launch-summary.txt"
-        summary.write_text(self.status_line() + "\n")
+        self.folder.summary.write_text(self.status_line() + "\n")
 
     def expected_updates(self) -> int | None:
         """Learner updates the schedule owes for what replay inserted (None: no limiter)."""
         schedule = self.cfg.replay_schedule()
         spi = schedule.samples_per_insert or 0.0
-        inserted = int(self.stats.get("replay/0", {}).get("inserted", 0))
+        inserted = self._replay().inserted
         if spi <= 0:
             return None
         owed = (inserted - (schedule.min_size or 0)) * spi / self.cfg.learner.batch_size
@@ -389,8 +403,7 @@ class Launcher:
         last_step, last_progress = -1, time.monotonic()
         while learner.alive():
             self._collect()
-            stats = self.stats.get("learner/0", {})
-            step = int(stats.get("step", 0))
+            step = self._learner().step
             owed = self.expected_updates()
             if owed is None or step >= owed:
                 return
@@ -408,24 +421,31 @@ class Launcher:
     def eval_summary(self) -> str:
         """The last evaluation in a line: return, and the chapter-7 metrics when present."""
         ev = self.last_eval
-        text = f"return {_fmt(ev.get('return_mean'))} at version {ev.get('version', '-')}"
+        text = f"return {fmt(ev.get('return_mean'))} at version {ev.get('version', '-')}"
         if "insight_J_bar" in ev:
             text += (
-                f", in-sight J {_fmt(ev.get('insight_J_bar'))}, navigation discovery "
-                f"{_fmt(ev.get('navigation_discovery'))} (collisions "
-                f"{_fmt(ev.get('navigation_collisions'))})"
+                f", in-sight J {fmt(ev.get('insight_J_bar'))}, navigation discovery "
+                f"{fmt(ev.get('navigation_discovery'))} (collisions "
+                f"{fmt(ev.get('navigation_collisions'))})"
             )
         return text
 
+    def _replay(self) -> ReplayStats:
+        stats = self.stats.get("replay/0")
+        return stats if isinstance(stats, ReplayStats) else ReplayStats()
+
+    def _learner(self) -> LearnerStats:
+        stats = self.stats.get("learner/0")
+        return stats if isinstance(stats, LearnerStats) else LearnerStats()
+
     def status_line(self) -> str:
-        replay = self.stats.get("replay/0", {})
-        learner = self.stats.get("learner/0", {})
-        actors = [v for k, v in self.stats.items() if k.startswith("actor/")]
-        steps_per_s = sum(float(a.get("steps_per_s") or 0.0) for a in actors)
+        replay, learner = self._replay(), self._learner()
+        actors = [v for v in self.stats.values() if isinstance(v, ActorStats)]
+        steps_per_s = sum(a.steps_per_s or 0.0 for a in actors)
         return (
-            f"replay {replay.get('size', 0)} (inserted {replay.get('inserted', 0)}, gaps "
-            f"{replay.get('gaps', 0)}) | learner step {learner.get('step', 0)} version "
-            f"{learner.get('version', 0)} loss {_fmt(learner.get('loss'))} | actors "
+            f"replay {replay.size} (inserted {replay.inserted}, gaps "
+            f"{replay.gaps}) | learner step {learner.step} version "
+            f"{learner.version} loss {fmt(learner.loss)} | actors "
             f"{steps_per_s:.0f} steps/s | eval {self.eval_summary()} | "
             f"restarts {sum(c.restarts for c in self.children)}{self._refusals()}"
         )
@@ -433,10 +453,11 @@ class Launcher:
     def _refusals(self) -> str:
         """The secured router's refusal counts (empty for an open run)."""
         router = self.stats.get("router/0")
-        if router is None:
+        if not isinstance(router, RouterStats):
             return ""
-        denied, refused = router.get("denied", 0), router.get("refused_connections", 0)
-        return f" | router refused {denied} messages, {refused} connections"
+        return (
+            f" | router refused {router.denied} messages, {router.refused_connections} connections"
+        )
 
     def table(self):
         """The live status table: one row per service."""
@@ -446,7 +467,7 @@ class Launcher:
         for column in ("service", "state", "restarts", "throughput", "details"):
             table.add_column(column)
         for child in self.children:
-            stats = self.stats.get(child.name, {})
+            stats = self.stats.get(child.name)
             state = "up" if child.alive() else "restarting" if child.restart_at else "down"
             if child.alive() and child.name in self.seen_tokens - self.tokens:
                 state = "no token"
@@ -454,36 +475,12 @@ class Launcher:
         table.caption = f"last eval: {self.eval_summary()}{self._refusals()}   {self.reason}"
         return table
 
-    def _describe(self, child: Child, s: dict[str, Any]) -> tuple[str, str]:
-        if child.role == "actor":
-            learner_version = self.stats.get("learner/0", {}).get("version")
-            behind = (
-                learner_version - s["version"]
-                if learner_version is not None and s.get("version") is not None
-                else None
-            )
-            return (
-                f"{_fmt(s.get('steps_per_s'))} steps/s",
-                f"version {s.get('version', '-')} ({_fmt(behind)} behind)  "
-                f"return(100) {_fmt(s.get('return_mean_100'))}  in flight "
-                f"{_fmt(s.get('in_flight'))}  waited {_fmt(s.get('waited_s'))} s",
-            )
-        if child.role == "replay":
-            return (
-                f"+{_fmt(s.get('insert_per_s'))}/s  -{_fmt(s.get('sample_per_s'))}/s",
-                f"size {s.get('size', 0)}  held {s.get('pending_batches', 0)}  gaps "
-                f"{s.get('gaps', 0)}  rejected {s.get('rejected', 0)}",
-            )
-        if child.role == "learner":
-            return (
-                f"{_fmt(s.get('updates_per_s'))} updates/s",
-                f"step {s.get('step', 0)}  version {s.get('version', 0)}  loss "
-                f"{_fmt(s.get('loss'))}  lag {_fmt(s.get('policy_lag'))}",
-            )
-        return (
-            f"{s.get('evaluations', 0)} evals",
-            f"last return {_fmt(s.get('last_return_mean'))}",
-        )
+    def _describe(self, child: Child, stats: Any) -> tuple[str, str]:
+        """(throughput, details) of one service's row, from its parsed stats (None: none yet)."""
+        if stats is None:
+            stats = model_for(child.role)()
+        learner = self.stats.get("learner/0")
+        return stats.row(learner.version if isinstance(learner, LearnerStats) else None)
 
 
 def _die_with_parent() -> None:
@@ -496,14 +493,6 @@ def _die_with_parent() -> None:
 
         pr_set_pdeathsig = 1
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.3g}"
-    return str(value)
 
 
 def launch(
@@ -542,7 +531,11 @@ def launch(
         return 2
     os.environ[GENERATION_ENV] = str(generation)
     try:
-        launcher = Launcher(cfg, run_dir, num_actors, budget, live)
+        try:
+            launcher = Launcher(cfg, run_dir, num_actors, budget, live, resume=resume)
+        except ConfigMismatch as err:
+            print(f"launch: {err}", file=sys.stderr)
+            return 2
         if dashboard_port is not None:
             from services.dashboard.server import start_for_launch
 

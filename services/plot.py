@@ -15,6 +15,7 @@ from typing import Annotated
 
 import typer
 
+from adfq.rundir import RunDir
 from services.monitor.model import Monitor, RunModel
 
 STYLES = ("-", "--", ":", "-.")
@@ -35,7 +36,7 @@ def load_run(run_dir: Path) -> RunModel:
     """
     from services.monitor.sources import load_recordings
 
-    if not (run_dir / "recordings").is_dir():
+    if not RunDir(run_dir).recordings.is_dir():
         raise PlotError(f"--run-dir: {run_dir} has no recordings/ folder (not a launch run?)")
     monitor = Monitor(run_dir.name)
     if load_recordings(monitor, run_dir.name, run_dir) == 0:
@@ -120,7 +121,7 @@ def command(
     ] = None,
 ) -> None:
     """PNG curves of a run from its MCAP files: eval metrics, throughput, loss, lag."""
-    out = out or run_dir / "plots" / "curves.png"
+    out = out or RunDir(run_dir).plots / "curves.png"
     if out.suffix.lower() != ".png":
         typer.echo(f"--out: {out} must end in .png", err=True)
         raise typer.Exit(2)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from adfq.atomic import load_latest, previous_path
 from adfq.config import RunConfig
+from adfq.rundir import RunDir
 
 __all__ = ["problems"]
 
@@ -32,9 +33,7 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
 
     from adfq.nets import build_network
     from envs import env_factory
-    from services.learner.service import checkpoint_path
     from services.replay.core import ReplayCore
-    from services.replay.service import snapshot_path
 
     try:
         env = env_factory(cfg.env.id, cfg.env.kwargs)()
@@ -65,8 +64,12 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
             LearnerCore(cfg, env.observation_space, int(space.n)).restore(path)
 
         checks = (
-            ("checkpoint", checkpoint_path(run_dir), restore_checkpoint),
-            ("replay snapshot", snapshot_path(run_dir), ReplayCore(cfg.replay_schedule()).restore),
+            ("checkpoint", RunDir(run_dir).checkpoint, restore_checkpoint),
+            (
+                "replay snapshot",
+                RunDir(run_dir).snapshot,
+                ReplayCore(cfg.replay_schedule()).restore,
+            ),
         )
         found = []
         for what, path, load in checks:

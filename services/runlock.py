@@ -17,9 +17,10 @@ import json
 import os
 from pathlib import Path
 
+from adfq.rundir import RunDir
+
 __all__ = ["GENERATION_ENV", "RunFolderBusy", "RunLock", "Generation"]
 
-LOCK_NAME = "run.lock"
 GENERATION_ENV = "ADFQ_RUN_GENERATION"
 
 
@@ -42,7 +43,7 @@ class RunLock:
     """
 
     def __init__(self, run_dir: Path) -> None:
-        self.path = run_dir / LOCK_NAME
+        self.path = RunDir(run_dir).lock
         self.generation = 0
         self._fd: int | None = None
 
@@ -77,7 +78,7 @@ class Generation:
     """A service's generation and the check that it still owns the run folder."""
 
     def __init__(self, run_dir: Path, own: int | None) -> None:
-        self.path = run_dir / LOCK_NAME
+        self.path = RunDir(run_dir).lock
         self.own = own
 
     @classmethod

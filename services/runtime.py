@@ -25,12 +25,13 @@ import zenoh
 from adfq import wire
 from adfq.access import session_security
 from adfq.certs import identity
-from adfq.config import RunConfig, dump_toml, load_config
+from adfq.config import RunConfig, load_config
 from adfq.recording import Recorder
+from adfq.rundir import RunDir
+from adfq.stats import ServiceStats, publish_values
 from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
 from services.runlock import Generation
 
-CONFIG_FILE = "config.toml"
 M = TypeVar("M")
 
 
@@ -51,13 +52,11 @@ def resolve_run(
     The first service (or `launch`) to resolve a run writes `config.toml`, so every process
     of the run, and a resumed run, reads the same config.
     """
-    saved = run_dir / CONFIG_FILE
-    cfg = load_config(saved if saved.exists() else config_path, overrides)
-    if not saved.exists():
-        run_dir.mkdir(parents=True, exist_ok=True)
-        tmp = saved.with_suffix(".tmp")
-        tmp.write_text(dump_toml(cfg))
-        tmp.replace(saved)
+    folder = RunDir(run_dir)
+    saved = folder.has_config()
+    cfg = load_config(folder.config if saved else config_path, overrides)
+    if not saved:
+        folder.write_config_once(cfg)
     return cfg
 
 
@@ -97,6 +96,7 @@ class ServiceShell:
         self.cfg = cfg
         self.run = cfg.name
         self.run_dir = run_dir
+        self.folder = RunDir(run_dir)
         self.log = logging.getLogger(f"adfq.{role}")
         self.keys = Keys(cfg.name)
         self.stop = threading.Event()
@@ -114,7 +114,7 @@ class ServiceShell:
         self._stats_pub = declare_publisher(self.session, self.keys.stats(role, service_id), STATS)
         self.rejects = wire.RejectCounter(self.log, what=f"{role} message")
         self.recorder = Recorder(
-            run_dir / "recordings",
+            self.folder.recordings,
             cfg.name,
             prefix=f"{role}-{service_id}",
             roll_minutes=30.0,
@@ -172,7 +172,7 @@ class ServiceShell:
         """Whether `stats_every_s` passed since the last published stats."""
         return time.monotonic() - self._last_stats >= self._stats_every
 
-    def publish_stats(self, values: dict[str, Any]) -> None:
+    def publish_stats(self, stats: ServiceStats) -> None:
         """Publish and record a stats snapshot (adds uptime and rejected-message counts).
 
         Once a second, so it is also where a superseded service notices and stops.
@@ -181,7 +181,7 @@ class ServiceShell:
         if not self.may_write():
             return
         values = {
-            **values,
+            **publish_values(stats),
             "uptime_s": round(self._last_stats - self.started, 3),
             "rejected": self.rejects.total,
             "rejected_by_kind": self.rejects.counts,

@@ -5,13 +5,18 @@ from __future__ import annotations
 import time
 
 from adfq import wire
+from adfq.stats import LearnerStats, model_for, parse_stats
 from adfq.transport import Keys, Security, list_alive, open_session, subscribe
 
 
 def collect_status(
     connect: list[str], run: str, wait_s: float, security: Security | None = None
 ) -> tuple[list[str], dict[str, dict]]:
-    """(alive services as 'role/id', latest stats per 'role/id') gathered for `wait_s` seconds."""
+    """(alive services as 'role/id', latest stats per 'role/id') gathered for `wait_s` seconds.
+
+    The stats are the JSON objects as published (what `--json` prints); `parse_stats` reads
+    them as their role's model (`adfq.stats`).
+    """
     keys = Keys(run)
     with open_session("client", None, connect, False, security=security) as session:
         inbox = subscribe(session, keys.stats_all, capacity=4096)
@@ -52,17 +57,18 @@ def show_status(
     if as_json:
         print(json.dumps({"alive": alive, "stats": stats}))
         return 0 if alive else 1
+    parsed = {name: parse_stats(name.split("/")[0], values) for name, values in stats.items()}
+    learner = parsed.get("learner/0")
+    learner_version = learner.version if isinstance(learner, LearnerStats) else None
     table = Table(title=f"run {run}")
-    table.add_column("service")
-    table.add_column("alive")
-    table.add_column("stats")
+    for column in ("service", "alive", "throughput", "details"):
+        table.add_column(column)
     for name in sorted(set(alive) | set(stats)):
-        values = stats.get(name, {})
-        shown = {k: v for k, v in values.items() if not isinstance(v, dict | list)}
-        text = "  ".join(
-            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-            for k, v in list(shown.items())[:8]
-        )
-        table.add_row(name, "yes" if name in alive else "no", text)
+        model = parsed.get(name)
+        if name in stats and model is None:
+            cells = ("", "stats do not fit this version's model")
+        else:
+            cells = (model or model_for(name.split("/")[0])()).row(learner_version)
+        table.add_row(name, "yes" if name in alive else "no", *cells)
     Console().print(table)
     return 0 if alive else 1

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from adfq import wire
+from adfq.stats import ActorStats
 from adfq.transport import TRANSITIONS, WEIGHTS, QueryError, declare_publisher, get_one, subscribe
 from adfq.versions import VersionCeiling
 from services.actor.core import ActorCore
@@ -96,7 +97,7 @@ class ActorService:
             else:
                 shell.stop.wait(0.2)
             if shell.stats_due():
-                shell.publish_stats({**self.core.stats(), "waiting_for": "weights"})
+                shell.publish_stats(ActorStats(**self.core.stats(), waiting_for="weights"))
 
     def run(self) -> None:
         """Act until stopped; the partial batch is sent on the way out."""
@@ -151,16 +152,16 @@ class ActorService:
 
     def _publish_stats(self) -> None:
         self.shell.publish_stats(
-            {
+            ActorStats(
                 **self.core.stats(),
-                "swaps": self.swaps,
-                "future_versions_refused": self.ceiling.refused,
-                "sent_batches": self.sent_batches,
-                "in_flight": len(self.outbox),
-                "acked_seq": self.outbox.acked_seq,
-                "resent_batches": self.outbox.resent,
-                "waited_s": round(self.waited_s, 2),
-            }
+                swaps=self.swaps,
+                future_versions_refused=self.ceiling.refused,
+                sent_batches=self.sent_batches,
+                in_flight=len(self.outbox),
+                acked_seq=self.outbox.acked_seq,
+                resent_batches=self.outbox.resent,
+                waited_s=round(self.waited_s, 2),
+            )
         )
 
     def _send(self, batch: wire.TransitionBatch) -> None:

@@ -18,15 +18,9 @@ import torch
 
 from adfq.atomic import load_latest, write_durably
 
-__all__ = ["BEST_NAME", "BEST_SCHEMA", "BestCheckpoint", "best_path", "read_best"]
+__all__ = ["BEST_SCHEMA", "BestCheckpoint", "read_best"]
 
-BEST_NAME = "best.safetensors"
 BEST_SCHEMA = "adfq.evaluator.best/1"
-
-
-def best_path(run_dir: Path) -> Path:
-    """Where a run's best weights live."""
-    return Path(run_dir) / "checkpoints" / BEST_NAME
 
 
 def _score(result: dict[str, Any]) -> float | None:
@@ -60,7 +54,7 @@ class BestCheckpoint:
     """Keeps the best evaluated version of a run.
 
     Args:
-        path: ``best_path(run_dir)``; an existing file there is the best to beat (a
+        path: ``RunDir(run_dir).best``; an existing file there is the best to beat (a
             restarted evaluator keeps its run's best).
         log: where a damaged existing file is reported.
     """

@@ -27,10 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from adfq import wire
+from adfq.stats import EvaluatorStats
 from adfq.transport import METRICS, declare_publisher, subscribe
 from adfq.versions import VersionCeiling
 from envs.protocols import EvaluationStopped
-from services.evaluator.best import BestCheckpoint, best_path
+from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
@@ -72,7 +73,7 @@ class EvaluatorService:
         self.metrics_pub = shell.own(
             declare_publisher(shell.session, shell.keys.metrics_eval, METRICS)
         )
-        self.best = BestCheckpoint(best_path(shell.run_dir), shell.log)
+        self.best = BestCheckpoint(shell.folder.best, shell.log)
         self.schedule: EvalSchedule | None = None
         self.env_steps: int | None = None
         self._weights: bytes | None = None
@@ -125,26 +126,28 @@ class EvaluatorService:
                 self.skipped_versions += 1
             self._weights = sample.payload.to_bytes()
 
-    def stats(self) -> dict[str, Any]:
+    def stats(self) -> EvaluatorStats:
         """The service's counters and the last result's summary."""
         schedule = self.schedule
         headline = self.last.get("headline")
         shown = SUMMARY_KEYS if headline is None else (*SUMMARY_KEYS, "headline", headline)
-        return {
-            "evaluations": self.evaluations,
-            "eval_errors": self.eval_errors,
-            "skipped_versions": self.skipped_versions,
-            "future_versions_refused": self.ceiling.refused,
-            "skipped_due": schedule.skipped if schedule is not None else 0,
-            "env_steps": self.env_steps,
-            "next_due_step": schedule.next_due if schedule is not None else None,
-            "protocol": self.core.protocol.name,
-            "best_version": self.best.version,
-            "best_score": self.best.score,
-            "last_error": self.last_error,
-            "last_eval_cpu_s": self.eval_cpu_s,
-            **{f"last_{k}": self.last.get(k) for k in shown},
-        }
+        return EvaluatorStats(
+            **{
+                "evaluations": self.evaluations,
+                "eval_errors": self.eval_errors,
+                "skipped_versions": self.skipped_versions,
+                "future_versions_refused": self.ceiling.refused,
+                "skipped_due": schedule.skipped if schedule is not None else 0,
+                "env_steps": self.env_steps,
+                "next_due_step": schedule.next_due if schedule is not None else None,
+                "protocol": self.core.protocol.name,
+                "best_version": self.best.version,
+                "best_score": self.best.score,
+                "last_error": self.last_error,
+                "last_eval_cpu_s": self.eval_cpu_s,
+                **{f"last_{k}": self.last.get(k) for k in shown},
+            }
+        )
 
     def evaluate_now(self, should_stop: Callable[[], bool] | None = None) -> bool:
         """Evaluate the newest weights at the current env step (due or not).

@@ -33,21 +33,16 @@ from tensordict import TensorDict
 
 from adfq import wire
 from adfq.atomic import load_latest, previous_path
+from adfq.stats import LearnerStats
 from adfq.transport import CONTROL, WEIGHTS, declare_publisher, serve
-from adfq.versions import high_water_path, reserve_versions, reserved_versions
+from adfq.versions import reserve_versions, reserved_versions
 from services.learner.core import LearnerCore
 from services.runtime import Endpoints, ServiceShell, run_service
 
-CHECKPOINT_NAME = "learner.safetensors"
 REPLY_BYTES = 1 << 20
 """Observation bytes a sample reply aims at (`batches_per_reply`)."""
 QUERY_TIMEOUT_S = 5.0
 """How long a sample query waits for replay's answer."""
-
-
-def checkpoint_path(run_dir: Path) -> Path:
-    """Where a run's learner checkpoint lives."""
-    return run_dir / "checkpoints" / CHECKPOINT_NAME
 
 
 def env_spaces(cfg):
@@ -179,13 +174,13 @@ class LearnerService:
         torch.manual_seed(cfg.seed)
         obs_space, num_actions = env_spaces(cfg)
         self.core = LearnerCore(cfg, obs_space, num_actions)
-        self.checkpoint_file = checkpoint_path(shell.run_dir)
+        self.checkpoint_file = shell.folder.checkpoint
         if self.checkpoint_file.exists() or previous_path(self.checkpoint_file).exists():
             _, used = load_latest(self.checkpoint_file, self.core.restore, shell.log)
             shell.log.info(
                 "resumed at step %d, version %d from %s", self.core.step, self.core.version, used
             )
-        self.high_water_file = high_water_path(shell.run_dir)
+        self.high_water_file = shell.folder.high_water
         published = reserved_versions(self.high_water_file)
         if published > self.core.version:
             shell.log.info("versions continue above %d (reserved before a restart)", published)
@@ -284,7 +279,7 @@ class LearnerService:
         self._checkpointed_step = self.core.step
         self.shell.log.info("checkpoint at step %d, version %d", self.core.step, self.core.version)
 
-    def _stats(self) -> dict:
+    def _stats(self) -> LearnerStats:
         now = time.monotonic()
         t0, step0 = self._rate
         self._rate = (now, self.core.step)
@@ -292,17 +287,19 @@ class LearnerService:
         scalars = {
             k: v for k, v in self._metrics.items() if isinstance(v, int | float) and k != "step"
         }
-        return {
-            **scalars,
-            "step": self.core.step,
-            "version": self.core.version,
-            "updates_per_s": round((self.core.step - step0) / max(now - t0, 1e-6), 2),
-            **_lag_summary(lags),
-            "queued_batches": self.prefetch.queue.qsize(),
-            "not_ready": self.prefetch.not_ready,
-            "not_ready_reason": self.prefetch.last_reason,
-            "idle_s": round(self.idle_s, 2),
-        }
+        return LearnerStats(
+            **{
+                **scalars,
+                "step": self.core.step,
+                "version": self.core.version,
+                "updates_per_s": round((self.core.step - step0) / max(now - t0, 1e-6), 2),
+                **_lag_summary(lags),
+                "queued_batches": self.prefetch.queue.qsize(),
+                "not_ready": self.prefetch.not_ready,
+                "not_ready_reason": self.prefetch.last_reason,
+                "idle_s": round(self.idle_s, 2),
+            }
+        )
 
 
 def _lag_summary(lags: list[int]) -> dict:

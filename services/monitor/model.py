@@ -19,7 +19,10 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, NamedTuple
+
+from adfq.stats import ReplayStats, parse_stats
 
 RESTART_MATCH_NS = 60 * 10**9
 """A token's return and an uptime reset within this long are one restart, not two."""
@@ -73,7 +76,8 @@ STAT_SERIES = (
     ("learner", "q_mean", "beliefs", "mean \u03bc"),
     ("learner", "sigma_mean", "beliefs", "mean \u03c3"),
 )
-"""(role, stats key, chart id, series label with `{id}` for the service id)."""
+"""(role, stats key, chart id, series label with `{id}` for the service id); every key is a
+field of the role's stats model (`adfq.stats`)."""
 
 SHOWN = {
     "actor": ("env_steps", "steps_per_s", "version", "return_mean_100", "episodes"),
@@ -184,11 +188,17 @@ class RunModel:
 
     def add_stats(self, role: str, service_id: str, time_ns: int, values: dict[str, Any]) -> bool:
         """Take one stats message; False (and nothing changes) when it is not newer than the
-        service's last one (the same message from MCAP and from Zenoh)."""
+        service's last one (the same message from MCAP and from Zenoh).
+
+        The values are read through the role's stats model; values that do not fit it (an
+        incompatible publisher) are read as they are.
+        """
         service = self._service(role, service_id)
         if time_ns <= service.last_ns:
             return False
-        uptime = _number(values.get("uptime_s"))
+        model = parse_stats(role, values)
+        read = values.get if model is None else partial(getattr, model)
+        uptime = _number(read("uptime_s", None))
         if uptime is not None and service.uptime_s is not None and uptime < service.uptime_s:
             if time_ns - service._token_back_ns > RESTART_MATCH_NS:
                 service.restarts += 1
@@ -197,12 +207,12 @@ class RunModel:
         service.uptime_s = uptime
         service.last_ns = time_ns
         service.stats = {k: v for k, v in values.items() if not isinstance(v, dict | list)}
-        if role == "replay":
-            self.env_steps = int(_number(values.get("inserted")) or self.env_steps)
+        if isinstance(model, ReplayStats):
+            self.env_steps = model.inserted or self.env_steps
         x = time_ns / 1e9
         for s_role, key, chart, label in STAT_SERIES:
             if s_role == role:
-                y = _number(values.get(key))
+                y = _number(read(key, None))
                 if y is not None:
                     self._add(chart, label.format(id=service_id), x, y, time_ns)
         self.version += 1

@@ -23,6 +23,7 @@ import zenoh
 
 from adfq import wire
 from adfq.recording import read_messages, recording_files
+from adfq.rundir import RunDir
 from adfq.transport import ROOT, Keys, open_session, subscribe, watch_alive
 from services.monitor.model import Monitor
 
@@ -53,7 +54,7 @@ def resolve_target(connect: list[str] | None, run: str | None, run_dir: Path | N
     if run_dir is not None:
         if not run_dir.is_dir():
             raise TargetError(f"--run-dir: {run_dir} is not a folder")
-        state_path = run_dir / "launch.json"
+        state_path = RunDir(run_dir).launch_state
         if state_path.exists():
             try:
                 state = json.loads(state_path.read_text())
@@ -79,7 +80,7 @@ def load_recordings(monitor: Monitor, run: str, run_dir: Path) -> int:
     Messages go in time order across files. Returns the number of messages taken.
     """
     found: list[tuple[int, str, str, dict]] = []
-    for path in recording_files(run_dir / "recordings"):
+    for path in recording_files(RunDir(run_dir).recordings):
         match = _FILE.fullmatch(path.name)
         if match is None:
             continue

@@ -37,28 +37,18 @@ import zenoh
 
 from adfq import wire
 from adfq.atomic import load_latest, previous_path
+from adfq.stats import ReplayStats
 from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
 from services.replay.log import ReplayLog, read_segments
 from services.runtime import Endpoints, ServiceShell, run_service
 
-SNAPSHOT_NAME = "replay.safetensors"
 HOLD_FACTOR = 4
 """Per actor, replay holds at most this many times `actor.max_in_flight` batches."""
 MAX_BATCHES_PER_REPLY = 16
 """Most batches one sample reply carries, whatever a request asks for."""
 ACK_HEARTBEAT_S = 0.5
 """Seconds between repeats of every actor's latest acknowledgement."""
-
-
-def snapshot_path(run_dir: Path) -> Path:
-    """Where a run's replay snapshot lives."""
-    return run_dir / "replay" / SNAPSHOT_NAME
-
-
-def log_folder(run_dir: Path) -> Path:
-    """Where a run's replay append log lives."""
-    return run_dir / "replay" / "log"
 
 
 class ReplayService:
@@ -68,7 +58,7 @@ class ReplayService:
         self.shell = shell
         cfg = shell.cfg
         self.core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
-        self.snapshot_file = snapshot_path(shell.run_dir)
+        self.snapshot_file = shell.folder.snapshot
         if self.snapshot_file.exists() or previous_path(self.snapshot_file).exists():
             _, used = load_latest(self.snapshot_file, self.core.restore, shell.log)
             shell.log.info("restored %d transitions from %s", len(self.core), used)
@@ -77,8 +67,8 @@ class ReplayService:
             shape, dtype = self.core.obs_spec
             self._obs = (shape, torch.empty(0, dtype=dtype).numpy().dtype)
         self._covered_segment = int(self.core.restored_meta.get("log_segment", 0))
-        self.replayed_from_log = self._replay_log(log_folder(shell.run_dir))
-        self.log = ReplayLog(log_folder(shell.run_dir), cfg.replay.log_fsync_every_s)
+        self.replayed_from_log = self._replay_log(shell.folder.replay_log)
+        self.log = ReplayLog(shell.folder.replay_log, cfg.replay.log_fsync_every_s)
         self.snapshot_stall_ms = 0.0
         keys = shell.keys
         self.transitions = shell.own(subscribe(shell.session, keys.transitions_all, capacity=256))
@@ -152,15 +142,18 @@ class ReplayService:
 
     def _publish_stats(self) -> None:
         stats = self.core.stats()
-        held = {
-            "budget": self.budget,
-            "pending_batches": len(self._pending),
-            "dropped_over_window": self.dropped_over_window,
-            "replayed_from_log": self.replayed_from_log,
-            "log_bytes": self.log.bytes_written,
-            "snapshot_stall_ms": round(self.snapshot_stall_ms, 1),
-        }
-        self.shell.publish_stats({**stats, **self._rates.update(stats), **held})
+        self.shell.publish_stats(
+            ReplayStats(
+                **stats,
+                **self._rates.update(stats),
+                budget=self.budget,
+                pending_batches=len(self._pending),
+                dropped_over_window=self.dropped_over_window,
+                replayed_from_log=self.replayed_from_log,
+                log_bytes=self.log.bytes_written,
+                snapshot_stall_ms=round(self.snapshot_stall_ms, 1),
+            )
+        )
 
     def _insert(self) -> int:
         """Drain the transitions channel always; insert while the rate limiter allows.

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from adfq.recording import read_messages, recording_files
+from adfq.rundir import RunDir
 
 FAST = [
     "--set",
@@ -35,7 +36,7 @@ def cli(*args: str) -> list[str]:
 def stats_records(run_dir: Path, role: str) -> list[dict[str, Any]]:
     """Every stats message a role's services recorded, in time order."""
     found = []
-    for path in recording_files(run_dir / "recordings"):
+    for path in recording_files(RunDir(run_dir).recordings):
         if not path.name.startswith(f"{role}-"):
             continue
         for topic, time_ns, values in read_messages(path):
@@ -56,7 +57,7 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.5):
 
 
 def launch_state(run_dir: Path) -> dict[str, Any] | None:
-    path = run_dir / "launch.json"
+    path = RunDir(run_dir).launch_state
     try:
         return json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):

@@ -11,12 +11,12 @@ import pytest
 from typer.testing import CliRunner
 
 from adfq.config import dump_toml, load_config
+from adfq.rundir import RunDir
 from services.cli import app
-from services.evaluator.best import BestCheckpoint, best_path
+from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvaluatorCore
 from services.inline import train
 from services.learner.core import LearnerCore
-from services.learner.service import checkpoint_path
 
 from .helpers import cli
 
@@ -30,7 +30,7 @@ def _run_folder(run_dir, cfg, weights=None):
     if weights is not None:
         learner.net.load_state_dict(weights)
         learner.step = learner.version = 200
-    learner.checkpoint(checkpoint_path(run_dir))
+    learner.checkpoint(RunDir(run_dir).checkpoint)
     return learner.state_dict()
 
 
@@ -52,7 +52,7 @@ def cartpole_run(tmp_path_factory):
     history = train(cfg, progress=False)
     weights = _run_folder(run_dir, cfg, history.final_weights)
     result = EvaluatorCore(cfg).evaluate(weights, version=200, step=300)
-    assert BestCheckpoint(best_path(run_dir), logging.getLogger("test")).offer(result, weights)
+    assert BestCheckpoint(RunDir(run_dir).best, logging.getLogger("test")).offer(result, weights)
     return run_dir, cfg, weights
 
 
@@ -81,7 +81,7 @@ def test_evaluate_best_reads_the_evaluator_best_checkpoint(cartpole_run):
     assert result.exit_code == 0, result.output
     record = json.loads((run_dir / "evaluation-best.json").read_text())
     assert (record["version"], record["step"]) == (200, 300)
-    saved = json.loads(best_path(run_dir).with_suffix(".json").read_text())
+    saved = json.loads(RunDir(run_dir).best.with_suffix(".json").read_text())
     assert record["results"]["best"]["return_mean"] == saved["score"]
 
 

@@ -15,6 +15,8 @@ from safetensors.torch import load_file
 
 from adfq import wire
 from adfq.config import load_config
+from adfq.rundir import RunDir
+from adfq.stats import EvaluatorStats
 from adfq.transport import (
     STATS,
     WEIGHTS,
@@ -24,7 +26,7 @@ from adfq.transport import (
     subscribe,
 )
 from services.evaluator import service as service_module
-from services.evaluator.best import BestCheckpoint, best_path, read_best
+from services.evaluator.best import BestCheckpoint, read_best
 from services.evaluator.policy import build_eval_network, network_weights
 from services.evaluator.service import EvaluatorService
 from services.inline import train
@@ -147,8 +149,8 @@ def test_newest_weights_when_due_skips_counted_and_best_kept(tmp_path):
         assert service.evaluations == 2 and service.last["version"] == 4
         assert service.schedule.skipped == 2 and service.schedule.next_due == 500
         stats = service.stats()
-        assert (stats["skipped_versions"], stats["skipped_due"], stats["eval_errors"]) == (2, 2, 0)
-        assert stats["last_headline"] == "return_mean" and stats["last_return_mean"] is not None
+        assert (stats.skipped_versions, stats.skipped_due, stats.eval_errors) == (2, 2, 0)
+        assert stats.last_headline == "return_mean" and stats.last_return_mean is not None
         published: list = []
         wait_for(
             lambda: published.extend(_decoded(run.results, run.cfg.name)) or len(published) >= 2,
@@ -161,7 +163,7 @@ def test_newest_weights_when_due_skips_counted_and_best_kept(tmp_path):
         run.close()
     # The best by the headline (return_mean for CartPole), loadable into the run's network.
     best = max((first, service.last), key=lambda r: r["return_mean"])
-    path = best_path(tmp_path)
+    path = RunDir(tmp_path).best
     meta = read_best(path, service.shell.log)
     assert (meta["version"], meta["score"]) == (best["version"], best["return_mean"])
     assert json.loads(path.with_suffix(".json").read_text())["version"] == best["version"]
@@ -221,11 +223,17 @@ def test_a_raising_env_is_reported_and_the_service_goes_on(tmp_path):
         )
         assert stats[-1]["last_error"].startswith("FloatingPointError")
         assert stats[-1]["evaluations"] == 0
+        parsed = EvaluatorStats.model_validate(stats[-1])
+        assert (parsed.eval_errors, parsed.protocol, parsed.env_steps) == (
+            stats[-1]["eval_errors"],
+            "returns",
+            stats[-1]["env_steps"],
+        )
     finally:
         run.shell.stop.set()
         thread.join(timeout=10)
         run.close()
-    assert not best_path(tmp_path).exists()
+    assert not RunDir(tmp_path).best.exists()
 
 
 def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp_path, monkeypatch):

@@ -14,9 +14,9 @@ import pytest
 from safetensors.torch import load_file
 
 from adfq.config import RunConfig, load_config
+from adfq.rundir import RunDir
 from services.evaluator.core import EvaluatorCore
 from services.inline import train
-from services.learner.service import checkpoint_path
 
 from .helpers import cli, stats_records
 
@@ -87,7 +87,7 @@ def test_inline_and_distributed_make_the_same_updates_and_learn_alike(tmp_path):
         inline_updates,
     )
 
-    saved = load_file(str(checkpoint_path(run_dir)))
+    saved = load_file(str(RunDir(run_dir).checkpoint))
     weights = {k.removeprefix("net."): v for k, v in saved.items() if k.startswith("net.")}
     score = _score(_config(0, 2), weights)
     spread = statistics.pstdev(inline_scores)

@@ -11,6 +11,7 @@ import torch
 
 from adfq import wire
 from adfq.config import load_config
+from adfq.stats import LearnerStats, ReplayStats
 from adfq.transport import CONTROL, declare_publisher, get_one, local_endpoint, open_session
 from services.actor.core import ActorCore
 from services.learner.core import LearnerCore
@@ -19,7 +20,7 @@ from services.replay.core import ReplayCore
 from services.replay.service import ReplayService
 from services.runtime import Endpoints, ServiceShell
 
-from .helpers import cli
+from .helpers import cli, stats_records
 
 
 def _cfg(tmp_path, *extra: str):
@@ -59,6 +60,9 @@ def test_distributed_learner_loss_equals_inline_on_a_fixed_batch(tmp_path, kind)
         decoded = wire.decode(wire.encode(reply, cfg.name), wire.SampleReply, cfg.name)
         service._learn(decoded.data)
         assert service._metrics["loss"] == inline_metrics["loss"]
+        stats = service._stats()
+        assert (stats.step, stats.loss) == (1, inline_metrics["loss"])
+        shell.publish_stats(stats)
         for (name, a), b in zip(
             inline.net.state_dict().items(), service.core.net.state_dict().values(), strict=True
         ):
@@ -67,6 +71,8 @@ def test_distributed_learner_loss_equals_inline_on_a_fixed_batch(tmp_path, kind)
         shell.stop.set()
         shell.close()
     assert torch.isfinite(inline_priorities).all()
+    published = LearnerStats.model_validate(stats_records(tmp_path, "learner")[-1])
+    assert (published.step, published.version, published.loss) == (1, stats.version, stats.loss)
 
 
 def _spaces(cfg):
@@ -136,6 +142,15 @@ def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
         shell.close()
         client.close()
     assert (tmp_path / "replay" / "replay.safetensors").exists()
+    published = stats_records(tmp_path, "replay")[-1]
+    assert set(published) <= set(ReplayStats.model_fields), "a replay stat the model lacks"
+    final = ReplayStats.model_validate(published)
+    assert (final.inserted, final.rejected, final.rejected_by_kind) == (
+        120,
+        4,
+        shell.rejects.counts,
+    )
+    assert final.actors["9"]["last_seq"] == 2 and final.size == 120
 
 
 def test_replay_grants_what_the_limiter_allows_and_the_prefetcher_splits_it(tmp_path):
@@ -219,13 +234,13 @@ def test_preflight_refuses_a_run_that_cannot_start(tmp_path, args, message):
 
 def test_preflight_refuses_a_truncated_checkpoint_on_resume(tmp_path):
     from adfq.config import dump_toml
-    from services.learner.service import checkpoint_path
+    from adfq.rundir import RunDir
 
     run_dir = tmp_path / "r"
     cfg = load_config(None, ["learner.learning_starts=64"], base="cartpole")
     run_dir.mkdir()
     (run_dir / "config.toml").write_text(dump_toml(cfg))
-    path = checkpoint_path(run_dir)
+    path = RunDir(run_dir).checkpoint
     path.parent.mkdir()
     env_cfg = ActorCore(cfg, 0)
     LearnerCore(cfg, env_cfg.observation_space, env_cfg.num_actions).checkpoint(path)
