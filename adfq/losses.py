@@ -42,6 +42,7 @@ __all__ = [
     "LeanDQNLoss",
     "build_loss",
     "compute_loss",
+    "loss_terms",
     "make_target_updater",
     "transition_tensordict",
 ]
@@ -246,6 +247,8 @@ class LeanDQNLoss(DQNLoss):
         )
         object.__setattr__(self, "_online", network)
         object.__setattr__(self, "_target", _TargetNet(self, network))
+        # Replay batches carry no validity masks: none is looked for in every batch.
+        self.loss_mask_key = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss ``loss`` for one minibatch; writes |TD error|^2 [B, 1] into ``td_error``."""
@@ -266,10 +269,12 @@ class LeanDQNLoss(DQNLoss):
             gamma = self.value_estimator.gamma
             target = (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
             tensordict.set(keys.priority, (pred - target).pow(2).unsqueeze(-1), inplace=True)
+        weights = self._maybe_get_priority_weight(tensordict)
+        if weights is None and self.reduction == "mean" and not self._loss_mask_keys():
+            # The unweighted mean in one op (one backward node fewer than none + mean).
+            return TensorDict(loss=F.smooth_l1_loss(pred, target))
         loss = F.smooth_l1_loss(pred, target, reduction="none")
-        loss = self._reduce_loss(
-            loss, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict)
-        )
+        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
         return TensorDict(loss=loss)
 
 
@@ -357,6 +362,28 @@ def make_target_updater(loss: LossModule, cfg: RunConfig) -> HardUpdate | SoftUp
     return SoftUpdate(loss, tau=cfg.learner.tau)
 
 
+def loss_terms(
+    loss: LossModule, td: TensorDictBase
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+    """``compute_loss`` without the copy to floats, for a caller that copies once for more.
+
+    Returns:
+        (total loss to backpropagate, metrics as detached 0-d tensors with ``loss`` the total,
+        priorities [B] >= 0 detached).
+    """
+    out = loss(td)
+    terms = [v for k, v in out.items() if k.startswith("loss")]
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    metrics = {k: v.detach() for k, v in out.items()}
+    metrics["loss"] = total.detach()
+    priority = td.get("td_error").detach().reshape(td.batch_size[0])
+    if isinstance(loss, DQNLoss):
+        priority = priority.sqrt()
+    return total, metrics, priority
+
+
 def compute_loss(
     loss: LossModule, td: TensorDictBase
 ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
@@ -370,13 +397,7 @@ def compute_loss(
         (total loss to backpropagate, metrics as floats, priorities [B] >= 0 detached).
         DQN priorities are |TD error| (TorchRL writes its square).
     """
-    out = loss(td)
-    total = sum(v for k, v in out.items() if k.startswith("loss"))
-    names = [*out.keys(), "loss"]
+    total, metrics, priority = loss_terms(loss, td)
     # One stacked copy to floats instead of one sync per metric.
-    values = torch.stack([*(v.detach() for v in out.values()), total.detach()]).tolist()
-    metrics = dict(zip(names, values, strict=True))
-    priority = td.get("td_error").detach().reshape(td.batch_size[0])
-    if isinstance(loss, DQNLoss):
-        priority = priority.sqrt()
-    return total, metrics, priority
+    values = torch.stack(list(metrics.values())).tolist()
+    return total, dict(zip(metrics, values, strict=True)), priority

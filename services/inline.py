@@ -2,7 +2,8 @@
 (the DQN training loop of thesis 5.2 with the Deep ADFQ loss of 5.3; protocol of 5.4).
 
 Loop per iteration t (one step in each of the actor's envs):
-    actor.step_envs() -> replay.add(...)
+    actor.act(); every 8th iteration actor.take() -> replay.add(...) (the steps of 8
+        iterations in one insert: a TorchRL insert costs about as much for 8 rows as for 1)
     if env_steps > learning_starts and t % train_freq == 0:
         replay.sample(batch) -> learner.update -> replay.update_priorities (prioritised)
         a newer learner version -> actor.set_weights (publish_every controls how often)
@@ -34,6 +35,9 @@ from services.replay.core import ReplayCore
 __all__ = ["History", "train"]
 
 _TRAIN_LOG_EVERY = 100
+_INSERT_EVERY = 8
+"""Iterations whose transitions go into the replay together. Sampling does not see the
+newest of them until they go in: at most 7 steps late, against replays of thousands."""
 
 
 @dataclass
@@ -139,8 +143,10 @@ def train(
             bar.start()
     try:
         while actor.env_steps < lc.total_steps:
-            replay.add(actor.step_envs())
+            actor.act()
             iteration += 1
+            if iteration % _INSERT_EVERY == 0 or actor.env_steps >= lc.total_steps:
+                replay.add(actor.take())
             history.episodes.extend(actor.pop_episodes())
             if (
                 actor.env_steps > lc.learning_starts

@@ -135,37 +135,47 @@ class ActorCore:
 
     def step_envs(self) -> TensorDict:
         """Act once in every env; the transitions of this step, [E] (layout in module doc)."""
-        return wire.transition_rows(*self._act())
+        return _rows([self._act()])
 
-    def _act(self) -> tuple[torch.Tensor, ...]:
-        """Act once in every env: the `wire.transition_rows` arguments of this step, [E] each."""
-        obs = _observations(self._obs)
+    def act(self) -> None:
+        """Act once in every env and keep the transitions for the next ``take``: many steps
+        become one TensorDict (one replay insert) instead of one each."""
+        self._pending.append(self._act())
+        self._pending_count += len(self.envs)
+
+    def take(self) -> TensorDict | None:
+        """The transitions of every ``act`` since the last ``take``/``flush``, [N] in step
+        order, or None if there are none."""
+        if not self._pending:
+            return None
+        data = _rows(self._pending)
+        self._pending = []
+        self._pending_count = 0
+        return data
+
+    def _act(self) -> _Step:
+        """Act once in every env: this step's columns, as numpy arrays and Python lists (the
+        tensors are made once per TensorDict, in ``_rows``)."""
+        obs = _stack(self._obs)
         with torch.no_grad():
-            actions = self.policy(self.net(obs), self.global_step)
+            actions = self.policy(self.net(torch.from_numpy(obs)), self.global_step).tolist()
         next_obs, rewards, terms, truncs = [], [], [], []
         for i, env in enumerate(self.envs):
-            o, r, term, trunc, _ = env.step(int(actions[i]))
+            o, r, term, trunc, _ = env.step(actions[i])
+            term, trunc, r = bool(term), bool(trunc), float(r)
             next_obs.append(o)
-            rewards.append(float(r))
-            terms.append(bool(term))
-            truncs.append(bool(trunc))
-            self._ep_return[i] += float(r)
+            rewards.append(r)
+            terms.append(term)
+            truncs.append(trunc)
+            self._ep_return[i] += r
             self._ep_length[i] += 1
             if term or trunc:
-                self._end_episode(i, truncated=bool(trunc) and not term)
+                self._end_episode(i, truncated=trunc and not term)
                 self._obs[i] = env.reset()[0]
             else:
                 self._obs[i] = o
         self.env_steps += len(self.envs)
-        return (
-            obs,
-            actions.long(),
-            torch.tensor(rewards, dtype=torch.float32),
-            _observations(next_obs),
-            torch.tensor(terms),
-            torch.tensor(truncs),
-            torch.full((len(self.envs),), self.version, dtype=torch.int64),
-        )
+        return obs, actions, rewards, _stack(next_obs), terms, truncs, self.version
 
     def _end_episode(self, i: int, truncated: bool) -> None:
         self.episodes += 1
@@ -185,8 +195,7 @@ class ActorCore:
 
     def step(self) -> wire.TransitionBatch | None:
         """``step_envs`` and buffer; a batch once ``transitions_per_message`` are ready."""
-        self._pending.append(self._act())
-        self._pending_count += len(self.envs)
+        self.act()
         if self._pending_count >= self.cfg.actor.transitions_per_message:
             return self.flush()
         return None
@@ -194,13 +203,10 @@ class ActorCore:
     def flush(self) -> wire.TransitionBatch | None:
         """The buffered transitions as one batch, stamped with this actor's id, incarnation,
         next sequence number and oldest weights version (None if nothing is buffered)."""
-        if not self._pending:
-            return None
         # One TensorDict per message, not per step: the steps' columns are joined first.
-        columns = zip(*self._pending, strict=True)
-        data = wire.transition_rows(*(torch.cat(column) for column in columns))
-        self._pending = []
-        self._pending_count = 0
+        data = self.take()
+        if data is None:
+            return None
         batch = wire.TransitionBatch(
             actor_id=str(self.actor_id),
             incarnation=str(self.incarnation),
@@ -238,7 +244,35 @@ class ActorCore:
         }
 
 
-def _observations(frames: list[Any]) -> torch.Tensor:
+_Step = tuple[np.ndarray, list[int], list[float], np.ndarray, list[bool], list[bool], int]
+"""One ``_act``: obs [E, *obs], actions, rewards, next obs [E, *obs], terminated, truncated,
+weights version."""
+
+
+def _stack(frames: list[Any]) -> np.ndarray:
     """Stacked observations [E, *obs] as the wire carries them: uint8 kept, the rest float32."""
-    obs = torch.as_tensor(np.stack(frames))
-    return obs if obs.dtype in (torch.uint8, torch.float32) else obs.float()
+    obs = np.stack(frames)
+    return obs if obs.dtype in (np.uint8, np.float32) else obs.astype(np.float32)
+
+
+def _rows(steps: list[_Step]) -> TensorDict:
+    """The TensorDict [N] (N = steps x envs, in step order) of some ``_act`` results."""
+    columns = list(zip(*steps, strict=True))
+    if len(steps) == 1:
+        obs, next_obs = columns[0][0], columns[3][0]
+    else:
+        obs, next_obs = np.concatenate(columns[0]), np.concatenate(columns[3])
+    actions, rewards, terms, truncs = (
+        [x for step in column for x in step]
+        for column in (columns[1], columns[2], columns[4], columns[5])
+    )
+    versions = [v for v, step in zip(columns[6], columns[1], strict=True) for _ in step]
+    return wire.transition_rows(
+        torch.from_numpy(obs),
+        torch.tensor(actions, dtype=torch.int64),
+        torch.tensor(rewards, dtype=torch.float32),
+        torch.from_numpy(next_obs),
+        torch.tensor(terms),
+        torch.tensor(truncs),
+        torch.tensor(versions, dtype=torch.int64),
+    )

@@ -29,7 +29,7 @@ from torchrl.objectives import HardUpdate
 
 from adfq.atomic import write_durably
 from adfq.config import RunConfig, derive_seed
-from adfq.losses import build_loss, compute_loss, make_target_updater, transition_tensordict
+from adfq.losses import build_loss, loss_terms, make_target_updater, transition_tensordict
 from adfq.nets import build_network
 
 __all__ = ["CHECKPOINT_SCHEMA", "LearnerCore"]
@@ -60,6 +60,8 @@ class LearnerCore:
         # The fused kernel is ~4x faster than the per-tensor loop on CPU (bench/learner_step.py)
         # and deterministic, so inline runs stay exactly reproducible.
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learner.lr, fused=True)
+        # Importance weights only where the replay makes them (uniform replay's are all ones).
+        self.loss.use_prioritized_weights = cfg.replay.prioritized
         self.step = 0
         self.version = 0
 
@@ -83,28 +85,32 @@ class LearnerCore:
         td = batch if isinstance(batch, TensorDictBase) else transition_tensordict(batch)
         if td.device != self.device and not (td.device is None and self.device.type == "cpu"):
             td = td.to(self.device)  # replay batches are CPU tensors
-        total, metrics, priorities = compute_loss(self.loss, td)
+        total, terms, priorities = loss_terms(self.loss, td)
+        for p in self.params:
+            p.grad = None
+        total.backward()
+        names = list(terms)
+        values = list(terms.values())
+        clip = self.cfg.learner.grad_clip
+        if clip > 0:
+            names.append("grad_norm")
+            values.append(_clip_grad_norm(self.params, clip))
+        versions = batch.get("weights_version", None)
+        if versions is not None:
+            names += ["_version_sum", "_version_min"]
+            values += [versions.sum().double(), versions.min().double()]
+        # One copy to floats for all of them (float64 keeps the float32 bits; the version sum
+        # and min are exact integers); the loss is checked before the step is applied.
+        metrics: dict[str, Any] = dict(zip(names, torch.stack(values).tolist(), strict=True))
         loss = metrics["loss"]
         if not math.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss} at learner step {self.step}")
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        extra: dict[str, torch.Tensor] = {}
-        clip = self.cfg.learner.grad_clip
-        if clip > 0:
-            extra["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, clip)
         self.optimizer.step()
         self.target_updater.step()
-        versions = batch.get("weights_version", None)
         if versions is not None:
             # Lag of the data behind the weights this update started from.
-            lag = self.version - versions.to(torch.float64)
-            extra["policy_lag_mean"] = lag.mean()
-            extra["policy_lag_max"] = lag.max()
-        if extra:
-            # One copy to floats for all of them (float64 keeps the grad norm's float32 bits).
-            values = torch.stack([v.detach().to(torch.float64) for v in extra.values()])
-            metrics.update(zip(extra, values.tolist(), strict=True))
+            metrics["policy_lag_mean"] = self.version - metrics.pop("_version_sum") / len(versions)
+            metrics["policy_lag_max"] = self.version - metrics.pop("_version_min")
         self.step += 1
         if self.step % self.cfg.learner.publish_every == 0:
             self.version += 1
@@ -184,3 +190,12 @@ class LearnerCore:
             self.target_updater.counter = int(meta["target_counter"])
         self.step = int(meta["step"])
         self.version = int(meta["version"])
+
+
+def _clip_grad_norm(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` (L2, every gradient on one device)
+    in four tensor ops, without its per-call device grouping; returns the total norm (0-d)."""
+    grads = [p.grad for p in params if p.grad is not None]
+    norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (norm + 1e-6)).clamp(max=1.0))
+    return norm
