@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from adfq import wire
-from adfq.stats import EvaluatorStats
+from adfq.stats import EvaluatorStats, ReplayStats, parse_stats
 from adfq.transport import METRICS, declare_publisher, subscribe
 from adfq.versions import VersionCeiling
 from envs.protocols import EvaluationStopped
@@ -114,9 +114,9 @@ class EvaluatorService:
         """Take the newest replay env-step count and the newest weights that arrived."""
         for sample in self.replay_in.drain():
             msg = self.shell.decode(sample.payload.to_bytes(), wire.Stats, "replay stats")
-            inserted = None if msg is None else msg.values.get("inserted")
-            if isinstance(inserted, int) and not isinstance(inserted, bool):
-                self.env_steps = max(self.env_steps or 0, inserted)
+            replay = None if msg is None else parse_stats("replay", msg.values)
+            if isinstance(replay, ReplayStats) and "inserted" in replay.model_fields_set:
+                self.env_steps = max(self.env_steps or 0, replay.inserted)
         if self.env_steps is not None and self.schedule is None:
             every = self.shell.cfg.evaluator.every_steps
             self.schedule = EvalSchedule(every, after=max(self.env_steps - every, 0))
