@@ -148,6 +148,8 @@ class ADFQLoss(LossModule):
         self.huber_delta = huber_delta
         self.use_prioritized_weights = "auto"
         self.reduction = "mean"
+        # Replay batches carry no validity masks: none is looked for in every batch.
+        self.loss_mask_key = None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # The ADFQ target is computed in closed form; there is no value estimator to forward to.
@@ -206,20 +208,28 @@ class ADFQLoss(LossModule):
             priority = err_mean.abs() + (rho_sa - target_rho).abs()
         tensordict.set(keys.priority, priority)
         weights = self._maybe_get_priority_weight(tensordict)
-        if weights is not None:
-            weights = weights.reshape(batch)
-        out = TensorDict(
+        if weights is None and self.reduction == "mean":
+            loss_mean, loss_std = loss_mean.mean(), loss_std.mean()
+        else:
+            if weights is not None:
+                weights = weights.reshape(batch)
+            loss_mean = self._reduce_loss(loss_mean, weights=weights)
+            loss_std = self._reduce_loss(loss_std, weights=weights)
+        with torch.no_grad():
+            # The four metric means in one reduction.
+            means = torch.stack((mu_sa, torch.exp(-rho_sa), post_mean, target_sigma)).mean(dim=1)
+        q_mean, sigma_mean, target_mean, target_sigma_mean = means.unbind()
+        return TensorDict(
             {
-                "loss_mean": self._reduce_loss(loss_mean, weights=weights),
-                "loss_std": self._reduce_loss(loss_std, weights=weights),
-                "q_mean": mu_sa.detach().mean(),
-                "sigma_mean": torch.exp(-rho_sa.detach()).mean(),
-                "target_mean": post_mean.mean(),
-                "target_sigma_mean": target_sigma.mean(),
+                "loss_mean": loss_mean,
+                "loss_std": loss_std,
+                "q_mean": q_mean,
+                "sigma_mean": sigma_mean,
+                "target_mean": target_mean,
+                "target_sigma_mean": target_sigma_mean,
             },
             batch_size=[],
         )
-        return out
 
 
 class LeanDQNLoss(DQNLoss):

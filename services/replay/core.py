@@ -112,6 +112,8 @@ class ReplayCore:
         self._buffer = ReplayBuffer(
             storage=LazyTensorStorage(cfg.capacity), sampler=sampler, generator=self._generator
         )
+        self._columns: list[tuple[tuple[str, ...], torch.Tensor]] = []
+        self._columns_of: object = None
         self.obs_spec: tuple[tuple[int, ...], torch.dtype] | None = None
         """Shape and dtype of one stored observation, fixed by the first batch (for decode)."""
         self._actors: dict[str, _ActorTrack] = {}
@@ -224,15 +226,31 @@ class ReplayCore:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay")
-        td, info = self._buffer.sample(batch_size, return_info=True)
+        # TorchRL's sampler draws the indices; the rows are gathered column by column, a few
+        # microseconds each, instead of through ReplayBuffer.sample's TensorDict indexing.
+        storage = self._buffer.storage
+        raw, info = self._buffer.sampler.sample(storage, batch_size)
+        index = torch.as_tensor(raw).long()
         weight = info.get("priority_weight")
-        index = torch.as_tensor(info["index"]).long()
+        td = _gather(self._stored_columns(), index)
         td["priority_weight"] = (
             torch.ones(batch_size) if weight is None else torch.as_tensor(weight).float()
         )
         td["index"] = index
         self.sampled += batch_size
         return td, index
+
+    def _stored_columns(self) -> list[tuple[tuple[str, ...], torch.Tensor]]:
+        """The storage's column tensors [capacity, ...] by key path (looked up again only when
+        the storage's TensorDict was replaced)."""
+        stored = self._buffer.storage._storage
+        if self._columns_of is not stored:
+            self._columns = [
+                (key if isinstance(key, tuple) else (key,), column)
+                for key, column in stored.items(include_nested=True, leaves_only=True)
+            ]
+            self._columns_of = stored
+        return self._columns
 
     def update_priorities(self, indices: torch.Tensor, priorities: torch.Tensor) -> None:
         """Set new priorities [B] for sampled indices [B]; no-op when uniform.
@@ -382,3 +400,14 @@ class ReplayCore:
             "can_insert": self.can_insert(),
             "restored_from": self.restored_from,
         }
+
+
+def _gather(columns: list[tuple[tuple[str, ...], torch.Tensor]], index: torch.Tensor) -> TensorDict:
+    """Rows ``index`` [B] of the stored columns as a TensorDict [B] in the stored layout."""
+    out: dict[str, Any] = {}
+    for path, column in columns:
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = column.index_select(0, index)
+    return TensorDict(out, batch_size=[index.shape[0]])
