@@ -150,7 +150,7 @@ def train(
             history.episodes.extend(actor.pop_episodes())
             if (
                 actor.env_steps > lc.learning_starts
-                and len(replay) >= lc.batch_size
+                and replay.inserted >= lc.batch_size
                 and iteration % lc.train_freq == 0
             ):
                 batch, indices = replay.sample(lc.batch_size)

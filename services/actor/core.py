@@ -251,7 +251,7 @@ weights version."""
 
 def _stack(frames: list[Any]) -> np.ndarray:
     """Stacked observations [E, *obs] as the wire carries them: uint8 kept, the rest float32."""
-    obs = np.stack(frames)
+    obs = np.stack(frames) if len(frames) > 1 else np.array(frames[0])[None]  # a copy either way
     return obs if obs.dtype in (np.uint8, np.float32) else obs.astype(np.float32)
 
 

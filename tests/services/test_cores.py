@@ -188,6 +188,24 @@ def test_actor_seeding_messages_and_weights():
     assert a.stats()["env_steps"] == 26
 
 
+def test_actor_act_take_joins_the_same_transitions_step_envs_makes():
+    """Steps kept by `act` and joined by `take` are, in step order, what `step_envs` returns
+    one step at a time on a twin actor (the inline trainer inserts them together)."""
+    cfg = _cfg("env.num_envs=2")
+    a, b = ActorCore(cfg, 0, incarnation=0), ActorCore(cfg, 0, incarnation=0)
+    singles = []
+    for step in range(4):
+        if step == 3:
+            a.version = b.version = 5
+        a.act()
+        singles.append(b.step_envs())
+    joined = a.take()
+    assert a.take() is None and joined is not None and joined.batch_size == (8,)
+    for key, value in torch.cat(singles).flatten_keys(".").items():
+        assert torch.equal(joined.flatten_keys(".")[key], value), key
+    assert joined["weights_version"].tolist() == [-1] * 6 + [5] * 2
+
+
 def test_actor_transitions_keep_true_next_obs_at_episode_end():
     cfg = _cfg("env.num_envs=1")
     actor = ActorCore(cfg, 0)
