@@ -1,13 +1,15 @@
 """The replay's append log: every inserted transition batch, in order, since the last snapshot.
 
 A snapshot is the whole buffer and costs a copy, so it is taken every few minutes; the log
-covers the time between. Each inserted batch's wire bytes are appended (zstd-compressed,
-length and CRC32 framed) with one unbuffered `write` before replay acknowledges the batch, so
-a replay killed by SIGKILL has every acknowledged batch in the page cache (``fsync_every_s``
-bounds what a power loss may take). Records are grouped in numbered segments; a snapshot
-starts a new segment and remembers its number, so a restart loads the snapshot and re-inserts
-the segments from that number on. A torn last record (a kill mid-write) ends its segment;
-everything before it is read.
+covers the time between. Each inserted batch's wire bytes are appended (a `BATCH` record,
+zstd-compressed, length and CRC32 framed) with one unbuffered `write` before replay
+acknowledges the batch; each sample reply appends a `SAMPLED` record with the running count of
+sampled items, so a restart restores the rate limiter's position too (otherwise the learner
+could sample the whole log again). A replay killed by SIGKILL has every acknowledged batch in
+the page cache (``fsync_every_s`` bounds what a power loss may take). Records are grouped in
+numbered segments; a snapshot starts a new segment and remembers its number, so a restart
+loads the snapshot and re-inserts the segments from that number on. A torn last record (a kill
+mid-write) ends its segment; everything before it is read.
 """
 
 from __future__ import annotations
@@ -21,7 +23,12 @@ from pathlib import Path
 
 import zstandard
 
-__all__ = ["ReplayLog", "read_segments"]
+__all__ = ["BATCH", "SAMPLED", "ReplayLog", "read_segments"]
+
+BATCH = b"B"
+"""Record tag: the wire bytes of one inserted `TransitionBatch`."""
+SAMPLED = b"S"
+"""Record tag: the replay's total of sampled items after a sample reply (8-byte little-endian)."""
 
 _HEADER = struct.Struct("<II")
 """Per record: compressed length, CRC32 of the compressed bytes."""
@@ -41,8 +48,9 @@ def segment_numbers(folder: Path) -> list[int]:
     return sorted(int(p.stem) for p in folder.glob(f"*{_SUFFIX}") if p.stem.isdigit())
 
 
-def read_segments(folder: Path, first: int) -> Iterator[bytes]:
-    """The records of every segment numbered `first` or above, in order (torn tails skipped)."""
+def read_segments(folder: Path, first: int) -> Iterator[tuple[bytes, bytes]]:
+    """(tag, body) of every record in the segments numbered `first` or above, in order (torn
+    tails skipped)."""
     decompressor = zstandard.ZstdDecompressor()
     for number in segment_numbers(folder):
         if number < first:
@@ -57,7 +65,8 @@ def read_segments(folder: Path, first: int) -> Iterator[bytes]:
             body = data[start:end]
             if zlib.crc32(body) != crc:
                 break
-            yield decompressor.decompress(body)
+            record = decompressor.decompress(body)
+            yield record[:1], record[1:]
             offset = end
 
 
@@ -86,9 +95,9 @@ class ReplayLog:
         flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND
         return os.open(_segment_path(self.folder, number), flags, 0o600)
 
-    def append(self, payload: bytes) -> None:
+    def append(self, payload: bytes, tag: bytes = BATCH) -> None:
         """Write one record (a single `write`, so a kill leaves it whole or torn, never mixed)."""
-        body = self._compressor.compress(payload)
+        body = self._compressor.compress(tag + payload)
         record = _HEADER.pack(len(body), zlib.crc32(body)) + body
         os.write(self._fd, record)
         self.records += 1
@@ -97,6 +106,10 @@ class ReplayLog:
         if self._fsync_every_s is not None and now - self._last_fsync >= self._fsync_every_s:
             os.fsync(self._fd)
             self._last_fsync = now
+
+    def append_sampled(self, total: int) -> None:
+        """Record the replay's running count of sampled items (after a sample reply)."""
+        self.append(total.to_bytes(8, "little"), SAMPLED)
 
     def rotate(self) -> int:
         """Close the open segment and start the next; returns the new segment's number."""

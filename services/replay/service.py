@@ -40,7 +40,7 @@ from adfq.atomic import load_latest, previous_path
 from adfq.stats import ReplayStats
 from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
-from services.replay.log import ReplayLog, read_segments
+from services.replay.log import SAMPLED, ReplayLog, read_segments
 from services.runtime import Endpoints, ServiceShell, run_service
 
 HOLD_FACTOR = 4
@@ -91,12 +91,17 @@ class ReplayService:
     def _replay_log(self, folder: Path) -> int:
         """Re-insert the logged batches the restored snapshot does not hold; returns how many."""
         replayed = 0
-        for payload in read_segments(folder, self._covered_segment):
+        sampled = self.core.sampled
+        for tag, payload in read_segments(folder, self._covered_segment):
+            if tag == SAMPLED:
+                sampled = max(sampled, int.from_bytes(payload, "little"))
+                continue
             batch = self._decode_batch(payload, "replay log")
             if batch is not None:
                 replayed += int(
                     self.core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
                 )
+        self.core.sampled = sampled
         if replayed:
             self.shell.log.info(
                 "re-inserted %d batches from the append log (%d transitions now)",
@@ -254,6 +259,8 @@ class ReplayService:
                 reply: wire.Message = wire.NotReady(request.request_id, reason)
             else:
                 batch, _ = self.core.sample(granted * request.batch_size)
+                if self.shell.may_write():
+                    self.log.append_sampled(self.core.sampled)
                 reply = wire.SampleReply(request.request_id, batch)
             answer(query, key, wire.encode(reply, self.shell.run))
         return count

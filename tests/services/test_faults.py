@@ -22,12 +22,16 @@ from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
-BUDGET = 6000
+BUDGET = 12000
 """Long enough that the run is still going when replay is killed (a run does ~400 steps/s)."""
 
 
 def _stats(state, role_id):
-    _, stats = collect_status([state["endpoint"]], state["run"], 1.5)
+    """The service's latest stats (None also once the run has ended and its router is gone)."""
+    try:
+        _, stats = collect_status([state["endpoint"]], state["run"], 1.5)
+    except zenoh.ZError:
+        return None
     return stats.get(role_id)
 
 
@@ -72,24 +76,6 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
     )
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
-        wait_for(
-            lambda: ((_stats(state, "actor/0") or {}).get("version") or 0) > 5,
-            120,
-            "the actors to adopt weights",
-        )
-        forged = _forge_future_weights(state)
-        refused = wait_for(
-            lambda: all(
-                ((_stats(state, f"actor/{i}") or {}).get("future_versions_refused") or 0) >= 1
-                for i in (0, 1)
-            ),
-            30,
-            "both actors to refuse the forged version",
-        )
-        assert refused
-        for i in (0, 1):
-            assert _stats(state, f"actor/{i}")["version"] < forged
-
         before = wait_for(
             lambda: (s := _stats(state, "replay/0")) and s["inserted"] >= 1000 and s,
             120,
@@ -97,7 +83,13 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
         )
         assert before["snapshots_written"] == 0
         observer = open_session("peer", [], [state["endpoint"]])
-        tokens = watch_alive(observer, Keys(state["run"]).alive("replay", "0"), history=False)
+        tokens = watch_alive(observer, Keys(state["run"]).alive("replay", "0"), history=True)
+        wait_for(  # the observer sees replay's token before the kill, so it will see it go
+            lambda: (s := tokens.recv(timeout=0.1)) and s.kind == zenoh.SampleKind.PUT,
+            30,
+            "replay's liveliness token",
+            interval=0,
+        )
         killed_at = time.monotonic()
         os.kill(state["services"]["replay/0"]["pid"], signal.SIGKILL)
         gone = wait_for(
@@ -119,6 +111,23 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
         after = wait_for(lambda: _stats(state, "replay/0"), 60, "the restarted replay")
         assert after["restored_from"] is None and after["replayed_from_log"] > 0
         assert after["size"] >= before["size"]
+        wait_for(
+            lambda: ((_stats(state, "actor/0") or {}).get("version") or 0) > 5,
+            120,
+            "the actors to adopt weights",
+        )
+        forged = _forge_future_weights(state)
+        refused = wait_for(
+            lambda: all(
+                ((_stats(state, f"actor/{i}") or {}).get("future_versions_refused") or 0) >= 1
+                for i in (0, 1)
+            ),
+            30,
+            "both actors to refuse the forged version",
+        )
+        assert refused
+        for i in (0, 1):
+            assert _stats(state, f"actor/{i}")["version"] < forged
         assert proc.wait(timeout=300) == 0
     finally:
         if proc.poll() is None:
@@ -126,12 +135,17 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
             proc.wait(timeout=120)
     final = stats_records(run_dir, "replay")[-1]
     lost = BUDGET - final["inserted"]
+    updates = stats_records(run_dir, "learner")[-1]["step"]
     print(
         f"\nkill -9 replay at {before['inserted']} of {BUDGET} transitions (no snapshot yet): "
         f"{after['replayed_from_log']} batches re-inserted from the log; at the end inserted "
         f"{final['inserted']}, lost {lost}, gaps {final['gaps']}, duplicates "
         f"{final['duplicates']}; forged version {forged} refused by both actors; liveliness "
-        f"token gone {token_latency:.2f} s after the kill"
+        f"token gone {token_latency:.2f} s after the kill; learner updates {updates}"
     )
     assert final["inserted"] == BUDGET and final["gaps"] == 0
+    # The rate limiter's position came back too (SAMPLED records in the log): the learner made
+    # no more updates than the schedule allows for the budget (one per transition after the
+    # warm-up, plus the error window of 200 updates).
+    assert updates <= BUDGET - 200 + 200 + 16, f"{updates} updates for {BUDGET} transitions"
     assert final["dropped_over_window"] == 0

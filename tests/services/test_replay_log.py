@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from services.replay.log import ReplayLog, read_segments, segment_numbers
+from services.replay.log import BATCH, SAMPLED, ReplayLog, read_segments, segment_numbers
 
 
 def test_records_come_back_in_order_across_segments(tmp_path):
@@ -12,10 +12,17 @@ def test_records_come_back_in_order_across_segments(tmp_path):
     log.append(b"a" * 1000)
     first_new = log.rotate()
     log.append(b"b")
+    log.append_sampled(123_456_789_012)
     log.append(b"")
     log.close()
-    assert list(read_segments(tmp_path, 0)) == [b"a" * 1000, b"b", b""]
-    assert list(read_segments(tmp_path, first_new)) == [b"b", b""]
+    tagged = list(read_segments(tmp_path, 0))
+    assert tagged == [
+        (BATCH, b"a" * 1000),
+        (BATCH, b"b"),
+        (SAMPLED, (123_456_789_012).to_bytes(8, "little")),
+        (BATCH, b""),
+    ]
+    assert list(read_segments(tmp_path, first_new)) == tagged[1:]
 
 
 def test_a_torn_last_record_ends_its_segment_and_nothing_before_it_is_lost(tmp_path):
@@ -26,7 +33,7 @@ def test_a_torn_last_record_ends_its_segment_and_nothing_before_it_is_lost(tmp_p
     path = tmp_path / f"{segment_numbers(tmp_path)[0]:08d}.log"
     size = path.stat().st_size
     os.truncate(path, size - 3)
-    assert list(read_segments(tmp_path, 0)) == [bytes([i]) * 100 for i in range(4)]
+    assert [body for _, body in read_segments(tmp_path, 0)] == [bytes([i]) * 100 for i in range(4)]
     data = bytearray(path.read_bytes())
     data[10] ^= 0xFF  # corrupt the first record's body: its CRC fails, the segment ends there
     path.write_bytes(bytes(data))
@@ -44,4 +51,4 @@ def test_a_reopened_log_starts_a_new_segment_and_drop_before_deletes_covered_one
     assert again.drop_before(1) == 1
     again.close()
     assert segment_numbers(tmp_path) == [1, 2]
-    assert list(read_segments(tmp_path, 0)) == [b"new"]
+    assert list(read_segments(tmp_path, 0)) == [(BATCH, b"new")]
