@@ -25,6 +25,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from tensordict import TensorDictBase
+from torch.optim.adam import adam
 from torchrl.objectives import HardUpdate
 
 from adfq.atomic import write_durably
@@ -105,7 +106,7 @@ class LearnerCore:
         loss = metrics["loss"]
         if not math.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss} at learner step {self.step}")
-        self.optimizer.step()
+        self._adam_step()
         self.target_updater.step()
         if versions is not None:
             # Lag of the data behind the weights this update started from.
@@ -117,6 +118,42 @@ class LearnerCore:
         metrics["step"] = self.step
         metrics["version"] = self.version
         return metrics, priorities.float().cpu()
+
+    def _adam_step(self) -> None:
+        """``self.optimizer.step()`` through torch's functional Adam on the optimiser's own
+        state: the same fused kernel and result, without the step wrapper's profiling hooks
+        and state checks (about 25 us of a CartPole update). The first step, which creates
+        the state, and any group whose settings this call does not pass go through ``step``."""
+        state = self.optimizer.state
+        (group,) = self.optimizer.param_groups
+        if (
+            len(state) < len(self.params)
+            or group["amsgrad"]
+            or group["capturable"]
+            or group["differentiable"]
+        ):
+            self.optimizer.step()
+            return
+        states = [state[p] for p in self.params]
+        beta1, beta2 = group["betas"]
+        adam(
+            self.params,
+            [p.grad for p in self.params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [],
+            [s["step"] for s in states],
+            foreach=group["foreach"],
+            fused=group["fused"],
+            decoupled_weight_decay=group["decoupled_weight_decay"],
+            amsgrad=False,
+            beta1=beta1,
+            beta2=beta2,
+            lr=group["lr"],
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=group["maximize"],
+        )
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """CPU copy of the online network's weights, for publishing to actors / the evaluator."""
