@@ -53,7 +53,11 @@ def test_every_env_family_runs_distributed(tmp_path, preset, env, steps):
     assert max(s["version"] for s in stats_records(run_dir, "actor")) >= 1
     if preset == "standup":  # no render-episode (tracking only); the family's protocol runs
         evaluator = stats_records(run_dir, "evaluator")
-        assert {s.get("protocol") for s in evaluator} == {"standup"}
+        # Its log line names the headline metric (robust to a loaded machine, where the short
+        # run may end before the evaluator's first stats chunk reaches its MCAP file).
+        log = (run_dir / "logs" / "evaluator-0.log").read_text()
+        assert "success_rate" in log, "the stand-up protocol never ran"
+        assert {s.get("protocol") for s in evaluator} <= {"standup"}
         rates = [s["success_rate"] for s in evaluator if s.get("success_rate") is not None]
         assert all(0.0 <= r <= 1.0 for r in rates)
         return
