@@ -196,7 +196,6 @@ class ADFQLoss(LossModule):
             target_rho = -0.5 * torch.log(post_var)
             target_sigma = torch.sqrt(post_var)
 
-        err_mean = mu_sa - post_mean
         if self.loss_on == "rho":
             loss_std = F.huber_loss(rho_sa, target_rho, reduction="none", delta=self.huber_delta)
         else:
@@ -205,7 +204,7 @@ class ADFQLoss(LossModule):
             )
         loss_mean = F.huber_loss(mu_sa, post_mean, reduction="none", delta=self.huber_delta)
         with torch.no_grad():
-            priority = err_mean.abs() + (rho_sa - target_rho).abs()
+            priority = (mu_sa - post_mean).abs() + (rho_sa - target_rho).abs()
         tensordict.set(keys.priority, priority)
         weights = self._maybe_get_priority_weight(tensordict)
         if weights is None and self.reduction == "mean":
