@@ -47,6 +47,8 @@ from adfq.config import ReplayConfig
 
 __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
 
+MAX_MISSING = 1024
+"""Per actor, how many skipped sequence numbers are remembered so that a late one still counts."""
 SNAPSHOT_SCHEMA = "adfq.replay.snapshot/2"
 """Version 2: the TensorDict layout (flattened keys, `data.next.observation`, ...)."""
 
@@ -60,6 +62,12 @@ class _ActorTrack:
     gaps: int = 0
     duplicates: int = 0
     restarts: int = 0
+    missing: list[int] = field(default_factory=list)
+    """Sequence numbers skipped so far (the newest MAX_MISSING): a late one still gets in."""
+
+    def seen(self, incarnation: str, seq: int) -> bool:
+        """Whether message `seq` of `incarnation` was inserted already."""
+        return incarnation == self.incarnation and seq <= self.last_seq and seq not in self.missing
 
 
 @dataclass
@@ -181,7 +189,7 @@ class ReplayCore:
     def already_has(self, actor_id: str | int, incarnation: str | int, seq: int) -> bool:
         """Whether message `seq` of this actor incarnation was inserted already (a resend)."""
         track = self._actors.get(str(actor_id))
-        return track is not None and track.incarnation == str(incarnation) and seq <= track.last_seq
+        return track is not None and track.seen(str(incarnation), seq)
 
     def count_duplicate(self, actor_id: str | int) -> None:
         """Count a resent message the caller dropped before `add` (see `already_has`)."""
@@ -197,11 +205,17 @@ class ReplayCore:
             track.restarts += 1
             track.incarnation = incarnation
             track.last_seq = -1
-        if seq <= track.last_seq:
+        if track.seen(incarnation, seq):
             track.duplicates += 1
             return False
-        track.gaps += seq - track.last_seq - 1
-        track.last_seq = seq
+        if seq < track.last_seq:  # a late message of a gap (e.g. resent): no longer missing
+            track.missing.remove(seq)
+            track.gaps -= 1
+        else:
+            skipped = range(track.last_seq + 1, seq)
+            track.gaps += len(skipped)
+            track.missing = [*track.missing, *skipped][-MAX_MISSING:]
+            track.last_seq = seq
         track.messages += 1
         track.transitions += n
         return True
@@ -300,7 +314,7 @@ class ReplayCore:
                 "sampled": self.sampled,
                 "priority_updates": self.priority_updates,
             },
-            "actors": {a: vars(t) for a, t in self._actors.items()},
+            "actors": {a: {**vars(t), "missing": list(t.missing)} for a, t in self._actors.items()},
         }
         return ReplaySnapshot(data=data, priorities=self._priorities(n), meta=meta)
 
@@ -395,7 +409,10 @@ class ReplayCore:
             "gaps": sum(t.gaps for t in self._actors.values()),
             "duplicates": sum(t.duplicates for t in self._actors.values()),
             "restarts": sum(t.restarts for t in self._actors.values()),
-            "actors": {a: vars(t).copy() for a, t in self._actors.items()},
+            "actors": {
+                a: {k: v for k, v in vars(t).items() if k != "missing"}
+                for a, t in self._actors.items()
+            },
             "can_sample": self.can_sample(),
             "can_insert": self.can_insert(),
             "restored_from": self.restored_from,

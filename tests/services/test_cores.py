@@ -94,11 +94,14 @@ def test_sequence_gaps_duplicates_restarts():
     assert replay.add(_transitions(2), "a", 1, 4)  # lost 2 and 3
     assert not replay.add(_transitions(2), "a", 1, 4)  # duplicate: dropped
     assert replay.add(_transitions(2), "a", 2, 0)  # restarted actor
+    assert replay.add(_transitions(2), "a", 2, 2)  # 1 is missing for now
+    assert replay.add(_transitions(2), "a", 2, 1)  # ... until it arrives late (a resend)
+    assert not replay.add(_transitions(2), "a", 2, 1)  # and only once
     assert replay.add(_transitions(2), "b", 9, 7)  # first contact at 7: 0..6 were lost
     stats = replay.stats()
-    assert (stats["gaps"], stats["duplicates"], stats["restarts"]) == (2 + 7, 1, 1)
-    assert stats["size"] == len(replay) == 10
-    assert stats["actors"]["a"]["transitions"] == 8
+    assert (stats["gaps"], stats["duplicates"], stats["restarts"]) == (2 + 7, 2, 1)
+    assert stats["size"] == len(replay) == 14
+    assert stats["actors"]["a"]["transitions"] == 12
 
 
 def test_replay_stores_and_samples_the_actors_tensordicts():
