@@ -183,12 +183,19 @@ class Recorder:
         """
         self._write_json(EPISODES_TOPIC, values, time_ns)
 
-    def transitions(self, batch: wire.TransitionBatch, time_ns: int | None = None) -> bool:
+    def transitions(
+        self,
+        batch: wire.TransitionBatch,
+        time_ns: int | None = None,
+        encoded: bytes | None = None,
+    ) -> bool:
         """Offer a transition batch; every K-th offered batch is recorded.
 
         Args:
             batch: the batch (as sent on the wire).
             time_ns: log time in ns since the Unix epoch (default: now).
+            encoded: the batch's wire bytes when the caller has them (replay does), so they
+                are recorded as received instead of encoded again.
 
         Returns:
             True if this batch was recorded.
@@ -203,7 +210,8 @@ class Recorder:
             self._batches_seen += 1
             if self._sample_every == 0 or offered % self._sample_every != 0:
                 return False
-            self._add(TRANSITIONS_TOPIC, wire.encode(batch, self.run), time_ns)
+            data = encoded if encoded is not None else wire.encode(batch, self.run)
+            self._add(TRANSITIONS_TOPIC, data, time_ns)
             return True
 
     def flush(self) -> None:

@@ -9,12 +9,12 @@ one snapshot and exits (0 when a service of the run was seen, 1 otherwise).
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 from services.monitor.model import SHOWN, RunModel, sparkline
+from services.monitor.options import ConnectOpt, RunDirOpt
 
 SPARK_WIDTH = 48
 THROUGHPUT = (
@@ -102,19 +102,11 @@ def watch(target, once: bool, wait_s: float, every_s: float) -> int:
 
 
 def command(
-    connect: Annotated[
-        list[str] | None, typer.Option("--connect", help="endpoint of the run's router")
-    ] = None,
+    connect: ConnectOpt = None,
     run: Annotated[
         str | None, typer.Option("--run", help="run name (default: the latest on the network)")
     ] = None,
-    run_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--run-dir",
-            help="the run folder: endpoint and name from launch.json, history from its MCAP files",
-        ),
-    ] = None,
+    run_dir: RunDirOpt = None,
     once: Annotated[bool, typer.Option("--once", help="print one snapshot and exit")] = False,
     wait: Annotated[
         float, typer.Option("--wait", min=0.0, help="with --once: seconds to collect first")

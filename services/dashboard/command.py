@@ -2,26 +2,19 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from services.monitor.options import ConnectOpt, RunDirOpt
+
 
 def command(
-    connect: Annotated[
-        list[str] | None, typer.Option("--connect", help="endpoint of the run's router")
-    ] = None,
+    connect: ConnectOpt = None,
     run: Annotated[
         str | None, typer.Option("--run", help="run name (default: every run on the network)")
     ] = None,
-    run_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--run-dir",
-            help="the run folder: endpoint and name from launch.json, history from its MCAP files",
-        ),
-    ] = None,
+    run_dir: RunDirOpt = None,
     port: Annotated[int, typer.Option("--port", min=1, max=65535, help="HTTP port")] = 8050,
     host: Annotated[
         str, typer.Option("--host", help="address to bind (default loopback only)")

@@ -199,7 +199,7 @@ class ReplayService:
             added = self.core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
             if added and self.shell.may_write():
                 self.log.append(payload)
-                self.shell.recorder.transitions(batch)
+                self.shell.recorder.transitions(batch, encoded=payload)
             self._taken(batch)
         return count
 
