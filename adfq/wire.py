@@ -231,46 +231,6 @@ truncated; only terminated stops the bootstrap), `weights_version` `[N]` int64, 
 that chose each action."""
 
 
-def transition_rows(
-    observation: Any,
-    action: Any,
-    reward: Any,
-    next_observation: Any,
-    terminated: Any,
-    truncated: Any,
-    weights_version: Any,
-) -> TensorDict:
-    """A TensorDict `[N]` in the `TRANSITION_COLUMNS` layout from per-transition tensors.
-
-    Arguments are torch tensors or numpy arrays (`[N]` or `[N, 1]` for the reward and flags),
-    `weights_version` an int or `[N]`; `done` is `terminated | truncated`. Dtypes are kept, so
-    a wrong one still fails `encode`.
-    """
-    import torch
-    from tensordict import TensorDict
-
-    obs = torch.as_tensor(observation)
-    n = obs.shape[0]
-    term = torch.as_tensor(terminated).reshape(n, 1)
-    trunc = torch.as_tensor(truncated).reshape(n, 1)
-    version = torch.as_tensor(weights_version)
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": torch.as_tensor(action),
-            "next": {
-                "observation": torch.as_tensor(next_observation),
-                "reward": torch.as_tensor(reward).reshape(n, 1),
-                "done": term | trunc,
-                "terminated": term,
-                "truncated": trunc,
-            },
-            "weights_version": version.expand(n) if version.dim() == 0 else version,
-        },
-        batch_size=[n],
-    )
-
-
 SAMPLE_COLUMNS: dict[str, Array] = {
     **TRANSITION_COLUMNS,
     "priority_weight": Array((_F32,), nonneg=True),

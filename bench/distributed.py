@@ -63,6 +63,7 @@ from rich.table import Table
 from tensordict import TensorDict
 
 from adfq import wire
+from adfq.batches import transition_rows
 from adfq.config import RunConfig, dump_toml, load_config
 from adfq.nets import build_network
 from adfq.recording import read_messages, recording_files
@@ -219,7 +220,7 @@ def inline_rate(cfg: RunConfig, steps: int) -> Rate:
 def random_batch(obs_shape: tuple[int, ...], seed: int = 0) -> TensorDict:
     """One pre-built message of `BATCH` transitions with float32 observations of `obs_shape`."""
     rng = np.random.default_rng(seed)
-    return wire.transition_rows(
+    return transition_rows(
         observation=rng.normal(size=(BATCH, *obs_shape)).astype(np.float32),
         action=rng.integers(0, 2, BATCH).astype(np.int64),
         reward=np.ones(BATCH, np.float32),

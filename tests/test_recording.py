@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from adfq import recording, wire
+from adfq.batches import transition_rows
 from adfq.recording import Recorder
 
 RUN = "rec-run"
@@ -29,7 +30,7 @@ def batch(seq: int, n: int = 4) -> wire.TransitionBatch:
         seq=seq,
         weights_version=seq // 2,
         env_id="adfq/Loop-v0",
-        data=wire.transition_rows(
+        data=transition_rows(
             observation=rng.standard_normal((n, 3)).astype(np.float32),
             action=rng.integers(0, 2, n).astype(np.int64),
             reward=rng.standard_normal(n).astype(np.float32),

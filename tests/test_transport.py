@@ -21,6 +21,7 @@ import pytest
 import zenoh
 
 from adfq import transport, wire
+from adfq.batches import transition_rows
 from adfq.transport import Keys
 
 RUN = "transport-test"
@@ -36,7 +37,7 @@ def batch(seq: int, actor: str = "actor-0") -> wire.TransitionBatch:
         seq=seq,
         weights_version=0,
         env_id="adfq/Loop-v0",
-        data=wire.transition_rows(
+        data=transition_rows(
             observation=np.full((n, 2), seq, np.float32),
             action=np.zeros(n, np.int64),
             reward=np.ones(n, np.float32),
@@ -309,6 +310,7 @@ CHILD = textwrap.dedent(
     import sys, time
     import numpy as np
     from adfq import transport, wire
+    from adfq.batches import transition_rows
     endpoint, run = sys.argv[1], sys.argv[2]
     keys = transport.Keys(run)
     session = transport.open_session("peer", listen=[], connect=[endpoint])
@@ -320,7 +322,7 @@ CHILD = textwrap.dedent(
     for seq in range(20):
         n = 3
         pub.put(wire.encode(wire.TransitionBatch(
-            "actor-7", "child", seq, 1, "adfq/Loop-v0", wire.transition_rows(
+            "actor-7", "child", seq, 1, "adfq/Loop-v0", transition_rows(
             np.full((n, 2), seq, np.float32), np.zeros(n, np.int64), np.ones(n, np.float32),
             np.zeros((n, 2), np.float32), np.zeros(n, bool), np.zeros(n, bool),
             np.ones(n, np.int64))), run))

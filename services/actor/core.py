@@ -29,6 +29,7 @@ import torch
 from tensordict import TensorDict
 
 from adfq import wire
+from adfq.batches import transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.nets import build_network
 from adfq.policies import LinearSchedule, Policy, apex_epsilon
@@ -267,7 +268,7 @@ def _rows(steps: list[_Step]) -> TensorDict:
         for column in (columns[1], columns[2], columns[4], columns[5])
     )
     versions = [v for v, step in zip(columns[6], columns[1], strict=True) for _ in step]
-    return wire.transition_rows(
+    return transition_rows(
         torch.from_numpy(obs),
         torch.tensor(actions, dtype=torch.int64),
         torch.tensor(rewards, dtype=torch.float32),

@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from adfq import wire
+from adfq.batches import transition_rows
 from adfq.config import ReplayConfig, load_config
 from services.actor.core import ActorCore
 from services.evaluator.core import EvaluatorCore
@@ -21,7 +22,7 @@ from services.replay.core import ReplayCore
 
 def _transitions(n: int, start: int = 0, obs_dim: int = 4) -> TensorDict:
     ids = torch.arange(start, start + n)
-    return wire.transition_rows(
+    return transition_rows(
         observation=ids.float().unsqueeze(1).expand(n, obs_dim).clone(),
         action=ids % 2,
         reward=torch.ones(n),
