@@ -14,7 +14,9 @@ so, with the competing targets t_b' sorted in descending order, the active set
 is the top-k of them for the first k whose linear root mu_k is not below the
 (k+1)-th target (an interval search over the sorted targets, no iteration).
 The search runs for every component at once on [B, A, A+1] tensors of exact cumsums,
-in chunks of rows so that the cost per transition does not grow with B.
+in chunks of rows so that the cost per transition does not grow with B. With two actions
+each component has one competitor and the same arithmetic needs no sort and no search
+(`_mixture_two`, bit-identical, half the time of a small batch).
 
 `fast_adfq_update` is Fast ADFQ (Eq 4.31): the same IVW components mubar_b,
 varbar_b, weighted by c_b * nu_b instead of the peak heights k*_b.
@@ -238,15 +240,44 @@ def _mixture_rows(
     return mu_star, var_star, log_k
 
 
+def _mixture_two(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`_mixture_rows` for two actions, unsorted: each component has one competitor.
+
+    Component b's competitor is the other action b'; it is active when the IVW mean lies below
+    t_b'. Every sum of `_mixture_rows` then has one term or none, so the same operations in the
+    same order give the same bits in about a third of the tensor ops (small batches are all
+    per-op overhead). Returns (mu_star, var_star, log_k), [B, 2], in action order.
+    """
+    t_other, v_other = q.t.flip(1), q.v.flip(1)
+    prec_bar = q.varbar.reciprocal()
+    mubar_prec = q.mubar * prec_bar
+    alone = mubar_prec / prec_bar
+    active = ~(alone >= t_other)
+    den = torch.where(active, prec_bar + v_other.reciprocal(), prec_bar)
+    mu_star = torch.where(active, (mubar_prec + t_other / v_other) / den, alone)
+    var_star = den.reciprocal()
+    penalty = torch.where(active, 0.5 * ((t_other - mu_star).square() / v_other), 0.0)
+    log_k = (
+        q.logc
+        + 0.5 * (torch.log(var_star) - torch.log(q.varbar))
+        - 0.5 * (mu_star - q.mubar).square() / q.varbar
+        - penalty
+    )
+    return mu_star, var_star, log_k
+
+
 def _mixture(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """`_mixture_rows` over the batch in chunks of about `_CHUNK_ELEMENTS` [A, A+1] entries.
 
     Chunking keeps the [b, 2, A, A+1] intermediates in cache, so the cost per transition does
-    not rise with B. Returns (mu_star, var_star, log_k), [B, A], in descending-target order.
+    not rise with B. Returns (mu_star, var_star, log_k), [B, A], in descending-target order
+    (in action order for two actions, prepared unsorted: `_mixture_two`).
     """
     batch, num_actions = q.t.shape
     if num_actions == 1:
         return q.mubar, q.varbar, q.logc
+    if num_actions == 2 and q.order is None:
+        return _mixture_two(q)
     rows = max(1, _CHUNK_ELEMENTS // (num_actions * (num_actions + 1)))
     parts = (q.t, q.v, q.mubar, q.varbar, q.logc)
     if batch <= rows:
@@ -287,17 +318,23 @@ def adfq_mixture(
     terminal = torch.zeros(prior_mean.shape, dtype=torch.bool, device=prior_mean.device)
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, TERMINAL_VAR, sort=True,
+        var_floor, TERMINAL_VAR, sort=_sorts(next_means),
     )  # fmt: skip
-    assert q.order is not None
     mu_star, var_star, log_k = _mixture(q)
-    inverse = torch.argsort(q.order, dim=1)
     weight = torch.softmax(log_k, dim=1)
+    if q.order is None:
+        return mu_star, var_star, weight
+    inverse = torch.argsort(q.order, dim=1)
     return (
         mu_star.gather(1, inverse),
         var_star.gather(1, inverse),
         weight.gather(1, inverse),
     )
+
+
+def _sorts(next_means: torch.Tensor) -> bool:
+    """Whether the mixture needs its targets sorted: not for two actions (`_mixture_two`)."""
+    return next_means.dim() != 2 or next_means.shape[1] != 2
 
 
 @torch.no_grad()
@@ -337,7 +374,7 @@ def adfq_update(
     """
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, terminal_var, sort=True,
+        var_floor, terminal_var, sort=_sorts(next_means),
     )  # fmt: skip
     return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean.dtype)
 

@@ -395,3 +395,36 @@ def test_chunked_batch_is_bit_identical_to_one_pass(monkeypatch):
         for got, want in zip(adfq_mixture(*args[:6], args[7]), mixture, strict=True):
             assert torch.equal(got, want)
         monkeypatch.undo()
+
+
+def test_two_action_closed_form_is_bit_identical_to_the_interval_search():
+    """Two actions skip the sort and the search (`_mixture_two`); not a bit may move."""
+    import adfq.core as core
+
+    g = torch.Generator().manual_seed(12)
+    batch = 400
+    next_means = torch.randn(batch, 2, dtype=F64, generator=g) * 10
+    next_means[:50, 1] = next_means[:50, 0]  # tied targets
+    args = (
+        torch.randn(batch, dtype=F64, generator=g) * 10,
+        10 ** (torch.rand(batch, dtype=F64, generator=g) * 14 - 10),
+        next_means,
+        10 ** (torch.rand(batch, 2, dtype=F64, generator=g) * 14 - 10),
+        torch.randn(batch, dtype=F64, generator=g),
+        torch.rand(batch, dtype=F64, generator=g),
+        torch.rand(batch, generator=g) < 0.2,
+        torch.rand(batch, dtype=F64, generator=g) * 1e-2,
+        core.VAR_FLOOR,
+        core.TERMINAL_VAR,
+    )
+    searched = core._prepare(*args, sort=True)
+    closed = core._prepare(*args, sort=False)
+    assert searched.order is not None and closed.order is None
+    q = searched
+    by_search = core._mixture_rows(q.t, q.v, q.mubar, q.varbar, q.logc)
+    inverse = torch.argsort(q.order, dim=1)
+    for want, got in zip(by_search, core._mixture(closed), strict=True):
+        assert torch.equal(want.gather(1, inverse), got)
+    moments = zip(core._moments(*by_search), core._moments(*core._mixture(closed)), strict=True)
+    for want, got in moments:
+        assert torch.equal(want, got)
