@@ -19,8 +19,9 @@ Batch layout (``transition_tensordict`` builds it from the flat replay batch): `
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
@@ -70,6 +71,17 @@ class _TargetNet:
 
     def __call__(self, obs: torch.Tensor):
         """The target network's output for ``obs`` (what ``net(obs)`` returns), no grad."""
+        self._bind()
+        with torch.no_grad():
+            return self.net(obs)
+
+    def packed(self, obs: torch.Tensor) -> torch.Tensor:
+        """The target beliefs for ``obs`` as one [B, 2A] tensor (``packed_beliefs``), no grad."""
+        self._bind()
+        with torch.no_grad():
+            return packed_beliefs(self.net, obs)
+
+    def _bind(self) -> None:
         params = self._loss.target_value_network_params
         if self._key is None:
             self._key = next(iter(params.keys(True, True)))
@@ -77,8 +89,13 @@ class _TargetNet:
         if first is not self._bound:
             params.to_module(self._value_network)
             self._bound = first
-        with torch.no_grad():
-            return self.net(obs)
+
+
+def packed_beliefs(net: Callable[..., Any], obs: torch.Tensor) -> torch.Tensor:
+    """[mu | rho] [B, 2A] of a network mapping obs to (mu, rho): its ``packed`` output if it
+    has one (``QBeliefNet``), else the two concatenated."""
+    packed = getattr(net, "packed", None)
+    return packed(obs) if packed is not None else torch.cat(net(obs), dim=1)
 
 
 class ADFQLoss(LossModule):
@@ -87,7 +104,8 @@ class ADFQLoss(LossModule):
     Args:
         value_network: a module mapping obs [B, *obs] to (mu [B, A], rho [B, A]), e.g. a
             ``QBeliefNet``; it is wrapped in a TensorDictModule (``observation`` -> ``mu``,
-            ``rho``) so TorchRL's functional target copy and updaters apply.
+            ``rho``) so TorchRL's functional target copy and updaters apply. A ``packed``
+            method ([B, 2A], ``packed_beliefs``) is used where the network has one.
         gamma: discount factor.
         noise_var: TD-target noise variance sigma_w^2 of the ADFQ update.
         var_floor: the variance floor (the author's varth): the target network's sigma is
@@ -173,21 +191,25 @@ class ADFQLoss(LossModule):
         terminated = tensordict.get(("next", keys.terminated)).reshape(batch).bool()
 
         # The module holds the online parameters themselves (shared with
-        # value_network_params), so no functional swap is needed.
-        mu, rho = self.value_network.module(obs)
-        mu_sa = mu.gather(1, action).squeeze(1)
-        rho_sa = rho.gather(1, action).squeeze(1)
+        # value_network_params), so no functional swap is needed. Both heads of (s, a) come
+        # out of the packed [B, 2A] output in one gather, and both Huber terms are one
+        # [B, 2] loss, which halves the autograd graph behind the network.
+        beliefs = packed_beliefs(self.value_network.module, obs)
+        num_actions = beliefs.shape[1] // 2
+        index = torch.cat((action, action + num_actions), dim=1)
+        pred = beliefs.gather(1, index)  # [B, 2]: mu(s, a), rho(s, a)
 
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
-            t_mu, t_rho = self._target(torch.cat([obs, next_obs], dim=0))
-            t_var = torch.exp(-2.0 * t_rho).clamp_min(self.var_floor)
+            target = self._target.packed(torch.cat([obs, next_obs], dim=0))
+            prior = target[:batch].gather(1, index)
+            next_var = torch.exp(-2.0 * target[batch:, num_actions:]).clamp_min(self.var_floor)
             post_mean, post_var = adfq_update(
-                t_mu[:batch].gather(1, action).squeeze(1),
-                t_var[:batch].gather(1, action).squeeze(1),
-                t_mu[batch:],
-                t_var[batch:],
-                reward.to(t_mu.dtype),
+                prior[:, 0],
+                torch.exp(-2.0 * prior[:, 1]).clamp_min(self.var_floor),
+                target[batch:, :num_actions],
+                next_var,
+                reward.to(target.dtype),
                 self.gamma,
                 terminated,
                 self.noise_var,
@@ -195,28 +217,29 @@ class ADFQLoss(LossModule):
             )
             target_rho = -0.5 * torch.log(post_var)
             target_sigma = torch.sqrt(post_var)
+            wanted = torch.stack((post_mean, target_rho), dim=1)
+            priority = (pred - wanted).abs().sum(dim=1)
 
         if self.loss_on == "rho":
-            loss_std = F.huber_loss(rho_sa, target_rho, reduction="none", delta=self.huber_delta)
+            fitted = pred
         else:
-            loss_std = F.huber_loss(
-                torch.exp(-rho_sa), target_sigma, reduction="none", delta=self.huber_delta
-            )
-        loss_mean = F.huber_loss(mu_sa, post_mean, reduction="none", delta=self.huber_delta)
-        with torch.no_grad():
-            priority = (mu_sa - post_mean).abs() + (rho_sa - target_rho).abs()
+            fitted = torch.stack((pred[:, 0], torch.exp(-pred[:, 1])), dim=1)
+            wanted = torch.stack((post_mean, target_sigma), dim=1)
+        losses = F.huber_loss(fitted, wanted, reduction="none", delta=self.huber_delta)
         tensordict.set(keys.priority, priority)
         weights = self._maybe_get_priority_weight(tensordict)
         if weights is None and self.reduction == "mean":
-            loss_mean, loss_std = loss_mean.mean(), loss_std.mean()
+            loss_mean, loss_std = losses.mean(dim=0).unbind()
         else:
             if weights is not None:
                 weights = weights.reshape(batch)
-            loss_mean = self._reduce_loss(loss_mean, weights=weights)
-            loss_std = self._reduce_loss(loss_std, weights=weights)
+            loss_mean = self._reduce_loss(losses[:, 0], weights=weights)
+            loss_std = self._reduce_loss(losses[:, 1], weights=weights)
         with torch.no_grad():
             # The four metric means in one reduction.
-            means = torch.stack((mu_sa, torch.exp(-rho_sa), post_mean, target_sigma)).mean(dim=1)
+            means = torch.stack((pred[:, 0], torch.exp(-pred[:, 1]), post_mean, target_sigma)).mean(
+                dim=1
+            )
         q_mean, sigma_mean, target_mean, target_sigma_mean = means.unbind()
         return TensorDict(
             {

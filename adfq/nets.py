@@ -153,8 +153,12 @@ class QBeliefNet(nn.Module):
             self.head.bias[num_actions:] = -math.log(sigma0)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.head(self.body(obs))
+        out = self.packed(obs)
         return out[:, : self.num_actions], out[:, self.num_actions :]
+
+    def packed(self, obs: torch.Tensor) -> torch.Tensor:
+        """[mu | rho] as one [B, 2A] tensor: the loss gathers (mu, rho)(s, a) in one op."""
+        return self.head(self.body(obs))
 
 
 class QNet(nn.Module):

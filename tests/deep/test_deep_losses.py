@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import gymnasium as gym
 import pytest
 import torch
@@ -221,3 +223,63 @@ def test_lean_dqn_forward_equals_torchrl_dqn_forward(kind):
     assert torch.equal(lean_td["td_error"], ref_td["td_error"])
     lean.backward()
     assert all(p.grad is not None for p in loss.value_network_params.values(True, True))
+
+
+def _reference_adfq_terms(loss, net, batch, weights):
+    """Thesis 5.3 written out term by term: the online (mu, rho)(s, a), the ADFQ target from
+    the target network's beliefs, one Huber loss per head, priorities |d mu| + |d rho|."""
+    target_net = copy.deepcopy(net)
+    target_net.load_state_dict(
+        {k.removeprefix("module."): v for k, v in
+         loss.target_value_network_params.flatten_keys(".").items()}
+    )  # fmt: skip
+    action = batch["action"][:, None]
+    mu, rho = net(batch["observation"])
+    mu_sa, rho_sa = mu.gather(1, action)[:, 0], rho.gather(1, action)[:, 0]
+    with torch.no_grad():
+        t_mu, t_rho = target_net(batch["observation"])
+        n_mu, n_rho = target_net(batch["next_observation"])
+        post_mean, post_var = adfq_update(
+            t_mu.gather(1, action)[:, 0],
+            torch.exp(-2 * t_rho.gather(1, action)[:, 0]).clamp_min(loss.var_floor),
+            n_mu,
+            torch.exp(-2 * n_rho).clamp_min(loss.var_floor),
+            batch["reward"],
+            loss.gamma,
+            batch["terminated"],
+            loss.noise_var,
+            var_floor=loss.var_floor,
+        )
+    if loss.loss_on == "rho":
+        std_term = F.huber_loss(rho_sa, -0.5 * torch.log(post_var), reduction="none")
+    else:
+        std_term = F.huber_loss(torch.exp(-rho_sa), post_var.sqrt(), reduction="none")
+    mean_term = F.huber_loss(mu_sa, post_mean, reduction="none")
+    w = torch.ones(B) if weights is None else weights  # TorchRL's weighted mean
+    priority = (mu_sa - post_mean).abs() + (rho_sa + 0.5 * torch.log(post_var)).abs()
+    return (mean_term * w).sum() / w.sum(), (std_term * w).sum() / w.sum(), priority.detach()
+
+
+@pytest.mark.parametrize("loss_on", ["rho", "sigma"])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_packed_forward_equals_the_loss_written_out(loss_on, weighted):
+    """The one-gather, one-Huber forward gives the thesis's two terms, priorities and grads."""
+    extra = [f"algo.loss_on={loss_on}", f"replay.prioritized={str(weighted).lower()}"]
+    _, net, loss, _ = _setup(extra=extra)
+    loss.use_prioritized_weights = weighted
+    g = torch.Generator().manual_seed(5)
+    for p in net.parameters():
+        p.data.normal_(0.0, 0.5, generator=g)
+    batch = _batch(4, terminated=torch.rand(B, generator=g) < 0.3)
+    weights = torch.rand(B, generator=g) + 0.5 if weighted else None
+    extra_keys = {"priority_weight": weights} if weighted else {}
+    td = transition_tensordict({**batch, **extra_keys})
+    out = loss(td)
+    got = torch.autograd.grad(out["loss_mean"] + out["loss_std"], list(net.parameters()))
+    want_mean, want_std, want_priority = _reference_adfq_terms(loss, net, batch, weights)
+    want = torch.autograd.grad(want_mean + want_std, list(net.parameters()))
+    torch.testing.assert_close(out["loss_mean"], want_mean)
+    torch.testing.assert_close(out["loss_std"], want_std)
+    torch.testing.assert_close(td["td_error"], want_priority)
+    for a, b in zip(got, want, strict=True):
+        torch.testing.assert_close(a, b)
