@@ -484,15 +484,17 @@ class Launcher:
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM it when the launcher dies, even by SIGKILL (Linux).
+    """In the child before exec: SIGHUP it when the launcher dies, even by SIGKILL (Linux).
 
-    Without it a killed launcher leaves its services training on as orphans.
+    Without it a killed launcher leaves its services training on as orphans. SIGHUP, not the
+    launcher's own SIGTERM, so a service tells a dead launcher from an orderly stop and skips
+    the waits and the final snapshot nobody needs then (`ServiceShell.orphaned`).
     """
     if sys.platform.startswith("linux"):
         import ctypes
 
         pr_set_pdeathsig = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGHUP)
 
 
 def launch(

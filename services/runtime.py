@@ -12,6 +12,7 @@ finish the MCAP file) and exit 0.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -100,6 +101,7 @@ class ServiceShell:
         self.log = logging.getLogger(f"adfq.{role}")
         self.keys = Keys(cfg.name)
         self.stop = threading.Event()
+        self._orphaned = False
         self._install_signals()
         self.session: zenoh.Session = open_session(
             endpoints.mode,
@@ -126,15 +128,30 @@ class ServiceShell:
         self._last_stats = 0.0
         self.started = time.monotonic()
         self.superseded = False
+        self._parent_pid = os.getppid()
+
+    @property
+    def orphaned(self) -> bool:
+        """The launcher that started this service is gone (its parent-death signal, SIGHUP,
+        came, or the parent changed): stop at once, skipping the waits and the final snapshot
+        of a clean stop, since replay's append log and the checkpoints already hold it."""
+        return self._orphaned or os.getppid() != self._parent_pid
 
     def _install_signals(self) -> None:
         def on_signal(signum: int, _frame: Any) -> None:
             self.log.info("signal %d: stopping", signum)
             self.stop.set()
 
+        def on_parent_death(_signum: int, _frame: Any) -> None:
+            # Sent as the launcher's main thread dies, while its pid may still be the parent.
+            self.log.info("the launcher is gone (SIGHUP): stopping")
+            self._orphaned = True
+            self.stop.set()
+
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, on_signal)
             signal.signal(signal.SIGINT, on_signal)
+            signal.signal(signal.SIGHUP, on_parent_death)
 
     def own(self, declared: M) -> M:
         """Remember a subscriber, queryable or publisher so `close` undeclares it first."""

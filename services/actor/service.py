@@ -125,7 +125,7 @@ class ActorService:
         message = self.core.flush()
         if message is not None and self.core.version >= 0:
             self._send(message)
-        deadline = time.monotonic() + FLUSH_WAIT_S
+        deadline = time.monotonic() + (0.0 if shell.orphaned else FLUSH_WAIT_S)
         while len(self.outbox) and time.monotonic() < deadline:
             self._read_acks(timeout=0.05)
             self._resend_if_due()

@@ -94,7 +94,8 @@ class EvaluatorService:
             if self._weights is not None and self.schedule is not None:
                 if self.schedule.due(self.env_steps or 0):
                     self.evaluate_now()
-        self.final()
+        if not shell.orphaned:  # a killed launcher's run is not at its end
+            self.final()
         shell.publish_stats(self.stats())
 
     def final(self, listen_s: float = FINAL_LISTEN_S) -> None:

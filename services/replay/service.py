@@ -130,7 +130,8 @@ class ReplayService:
         return batch
 
     def run(self) -> None:
-        """Serve until stopped, then write a final snapshot."""
+        """Serve until stopped, then write a final snapshot (not when orphaned: the append
+        log already holds every insert since the last one, and a restart replays it)."""
         shell = self.shell
         while not shell.stop.is_set():
             busy = self._insert() + self._answer() + self._prioritise()
@@ -141,7 +142,10 @@ class ReplayService:
                 self._publish_stats()
             if not busy:
                 time.sleep(0.001)
-        self._snapshot(background=False)
+        if shell.orphaned:
+            shell.log.info("the launcher is gone: no final snapshot (the append log has it)")
+        else:
+            self._snapshot(background=False)
         self.log.close()
         self._publish_stats()
 

@@ -96,7 +96,7 @@ def live_run(tmp_path_factory):
 
 
 def _stop_fast(proc: subprocess.Popen, run_dir) -> None:
-    """kill -9 the launcher: its services get SIGTERM together (parent-death signal) and stop
+    """kill -9 the launcher: its services get SIGHUP together (parent-death signal) and stop
     at once, rather than one role after another (the ordered stop is test_launch's)."""
     state = launch_state(run_dir) or {"services": {}}
     proc.kill()

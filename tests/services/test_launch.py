@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 
@@ -238,7 +239,7 @@ def test_flow_control_paces_actors_to_the_learner_and_drops_nothing(tmp_path):
 
 
 def test_a_killed_launcher_leaves_no_orphans(tmp_path):
-    """kill -9 the launcher: every service gets SIGTERM (parent-death signal) and stops."""
+    """kill -9 the launcher: every service gets SIGHUP (parent-death signal) and stops fast."""
     run_dir = tmp_path / "run"
     run_dir.parent.mkdir(exist_ok=True)
     proc = start_launch(run_dir, "--actors", "1", "--preset", "cartpole", "--minutes", "4", *FAST)
@@ -247,6 +248,7 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     wait_for(lambda: _stats(state, "learner/0"), 90, "the services to come up")
     proc.kill()
     proc.wait(timeout=10)
+    killed = time.monotonic()
 
     def all_gone() -> bool:
         alive = 0
@@ -259,8 +261,11 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
         return alive == 0
 
     wait_for(all_gone, 60, "every service to stop after the launcher was killed")
-    # They stopped cleanly (SIGTERM): the learner wrote its final checkpoint.
+    print(f"every service gone {time.monotonic() - killed:.1f} s after the launcher's kill -9")
+    # They stopped cleanly (SIGTERM): the learner wrote its final checkpoint; orphaned, replay
+    # and the actors did not wait (the append log holds what a final snapshot would).
     assert "checkpoint at step" in (run_dir / "logs" / "learner-0.log").read_text()
+    assert "no final snapshot" in (run_dir / "logs" / "replay-0.log").read_text()
 
 
 def test_a_service_that_never_starts_stops_the_launch(tmp_path):
