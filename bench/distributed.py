@@ -22,9 +22,11 @@ D. weights propagation latency learner -> actor, p50/p95, for the CartPole MLP a
 E. (`--lag` only) the policy-lag distribution of a short real `adfq-train launch --actors 2`.
 
 Every window prints the CPU each process used and the whole machine's load: on a shared 2-core
-machine wall-clock ratios are only comparable within one run, and per-CPU-second ratios say
-what the code costs whatever else runs. Thesis ch. 5 (deep ADFQ, Ape-X-style actors and
-replay); no equations. The targets come first, as one table.
+machine wall-clock ratios are only comparable within one run, and per-CPU-second ratios say what
+the code costs whatever else runs. The in-process baselines of B and C are also measured with a
+matmul loop keeping the other core busy (`OtherCoreBusy`), as the services do: on this VM a
+thread's rate per CPU second falls 13-22 % when the second vCPU works. Thesis ch. 5 (deep ADFQ,
+Ape-X-style actors and replay); no equations. The targets come first, as one table.
 
 Run: ``.venv/bin/python bench/distributed.py [--quick] [--lag] [--keep DIR]``.
 """
@@ -180,6 +182,24 @@ def ratio(num: float | None, den: float | None) -> float | None:
 
 
 # ---- in-process baselines ------------------------------------------------------------------
+
+
+class OtherCoreBusy:
+    """A one-thread matmul loop in a subprocess while the block runs: the in-process baseline
+    measured as the services run, with the second core working too. On this VM one thread
+    loses 13-22 % of its rate per CPU second when the other vCPU is busy (shared core
+    resources), which an in-process baseline on an idle machine never pays."""
+
+    def __enter__(self) -> OtherCoreBusy:
+        loop = "import torch\ntorch.set_num_threads(1)\na = torch.randn(256, 256)\n"
+        loop += "while True: a @ a"
+        self.proc = subprocess.Popen([sys.executable, "-c", loop])
+        time.sleep(1.0)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.kill()
+        self.proc.wait()
 
 
 def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float) -> Rate:
@@ -352,9 +372,16 @@ class Bench:
         inline_cfg = cartpole_cfg("bench-eb-inline", extra=ENV_BOUND)
         self.log("in-process: ActorCore.step, inline trainer (actor-bound config)")
         core = actor_core_rate(cfg, 0, b.inproc_s)
+        with OtherCoreBusy():
+            core_busy = actor_core_rate(cfg, 0, b.inproc_s)
         inline = inline_rate(inline_cfg, b.inline_steps)
         system = self.system(cfg, (1, 2))
-        self.results["env_bound"] = {"core": core, "inline": inline, "system": system}
+        self.results["env_bound"] = {
+            "core": core,
+            "core_busy": core_busy,
+            "inline": inline,
+            "system": system,
+        }
 
     # (C)
     def learner_fed(self, preset: str) -> None:
@@ -364,6 +391,8 @@ class Bench:
         fill = 2 * (cfg.replay.min_size or 1000)
         self.log(f"{preset}: in-process LearnerCore.update on ReplayCore.sample")
         base = learner_inproc_rate(cfg, b.inproc_s, fill)
+        with OtherCoreBusy():
+            base_busy = learner_inproc_rate(cfg, b.inproc_s, fill)
         obs_shape = env_spaces(cfg)[0].shape
         run_dir = self.root / cfg.name
         write_config(cfg, run_dir)
@@ -382,7 +411,7 @@ class Bench:
                 sent[0] += 1
                 time.sleep(pause)
 
-        result: dict[str, Any] = {"base": base}
+        result: dict[str, Any] = {"base": base, "base_busy": base_busy}
         try:
             self.log(f"{preset}: replay subprocess starting")
             watcher.wait_until("replay/0", "uptime_s", 0, services, START_TIMEOUT_S)
@@ -587,14 +616,17 @@ def print_targets(bench: Bench) -> None:
         "in-process / inline",
         "ratio",
         "ratio per CPU-s",
+        "per CPU-s, other core busy",
         "goal",
         "met",
     ):
         t.add_column(col, justify="left" if col == "target" else "right")
 
-    def row(name: str, dist: Rate | None, base: Rate | None, goal: float) -> None:
+    def row(
+        name: str, dist: Rate | None, base: Rate | None, goal: float, busy: Rate | None = None
+    ) -> None:
         if dist is None or base is None:
-            t.add_row(name, "-", "-", "-", "-", f">= {goal}", "-")
+            t.add_row(name, "-", "-", "-", "-", "-", f">= {goal}", "-")
             return
         q = ratio(dist.wall, base.wall)
         t.add_row(
@@ -603,6 +635,7 @@ def print_targets(bench: Bench) -> None:
             fmt(base.wall),
             fmt(q),
             fmt(ratio(dist.cpu, base.cpu)),
+            fmt(ratio(dist.cpu, busy.cpu)) if busy is not None else "-",
             f">= {goal}",
             _goal(q, goal),
         )
@@ -617,6 +650,7 @@ def print_targets(bench: Bench) -> None:
             svc,
             fed["base"] if fed else None,
             0.9,
+            fed.get("base_busy") if fed else None,
         )
     lb = r.get("learner_bound")
     if lb:
@@ -637,6 +671,7 @@ def print_targets(bench: Bench) -> None:
             Rate(one["actors"][0], per_cpu(one["actors"][0], w1.cpu_cores["actor/0"])),
             eb["core"],
             0.85,
+            eb.get("core_busy"),
         )
         cores = sum(w2.cpu_cores[k] for k in w2.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
         row(
@@ -654,6 +689,7 @@ def print_targets(bench: Bench) -> None:
             "",
             "",
             "",
+            "",
             "< 20",
             "yes" if p50 < 20 else "no",
         )
@@ -661,7 +697,9 @@ def print_targets(bench: Bench) -> None:
         "ratio: wall-clock rates; ratio per CPU-s: the rates per CPU second of the processes "
         "doing the work (the learner process, the actor process, or replay + learner + actors "
         "for the system rows; the in-process loop's thread), what the ratio would be with a "
-        "core each. Inline: services.inline.train after its warm-up, evaluations off."
+        "core each; other core busy: the same, against the in-process loop measured while a "
+        "matmul loop keeps the second core busy, as the services keep it. Inline: "
+        "services.inline.train after its warm-up, evaluations off."
     )
     bench.console.print(t)
 
