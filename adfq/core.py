@@ -126,7 +126,8 @@ def _prepare(
 
     With `sort`, the per-action quantities come in descending order of t (the order the
     mixture's interval search needs) and `order` holds the permutation; sorting t before the
-    derived terms are computed saves one gather per term.
+    derived terms are computed saves one gather per term. Two actions need no order
+    (`_mixture_two`), so they stay unsorted and `order` is None.
     """
     if prior_mean.dim() != 1:
         raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
@@ -155,7 +156,7 @@ def _prepare(
     t = r[:, None] + g * next_means.to(f64)
     nv = next_vars.to(f64)
     order = None
-    if sort:
+    if sort and t.shape[1] != 2:
         t, order = torch.sort(t, dim=1, descending=True)
         nv = nv.gather(1, order)
     v = (g * g * nv.clamp_min(var_floor)).clamp_min(_MIN_INTERNAL_VAR)
@@ -271,12 +272,12 @@ def _mixture(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
 
     Chunking keeps the [b, 2, A, A+1] intermediates in cache, so the cost per transition does
     not rise with B. Returns (mu_star, var_star, log_k), [B, A], in descending-target order
-    (in action order for two actions, prepared unsorted: `_mixture_two`).
+    (in action order for two actions, which `_prepare` leaves unsorted: `_mixture_two`).
     """
     batch, num_actions = q.t.shape
     if num_actions == 1:
         return q.mubar, q.varbar, q.logc
-    if num_actions == 2 and q.order is None:
+    if num_actions == 2:
         return _mixture_two(q)
     rows = max(1, _CHUNK_ELEMENTS // (num_actions * (num_actions + 1)))
     parts = (q.t, q.v, q.mubar, q.varbar, q.logc)
@@ -318,7 +319,7 @@ def adfq_mixture(
     terminal = torch.zeros(prior_mean.shape, dtype=torch.bool, device=prior_mean.device)
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, TERMINAL_VAR, sort=_sorts(next_means),
+        var_floor, TERMINAL_VAR, sort=True,
     )  # fmt: skip
     mu_star, var_star, log_k = _mixture(q)
     weight = torch.softmax(log_k, dim=1)
@@ -330,11 +331,6 @@ def adfq_mixture(
         var_star.gather(1, inverse),
         weight.gather(1, inverse),
     )
-
-
-def _sorts(next_means: torch.Tensor) -> bool:
-    """Whether the mixture needs its targets sorted: not for two actions (`_mixture_two`)."""
-    return next_means.dim() != 2 or next_means.shape[1] != 2
 
 
 @torch.no_grad()
@@ -374,7 +370,7 @@ def adfq_update(
     """
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, terminal_var, sort=_sorts(next_means),
+        var_floor, terminal_var, sort=True,
     )  # fmt: skip
     return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean.dtype)
 

@@ -12,7 +12,6 @@ finish the MCAP file) and exit 0.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import threading
 import time
@@ -128,14 +127,13 @@ class ServiceShell:
         self._last_stats = 0.0
         self.started = time.monotonic()
         self.superseded = False
-        self._parent_pid = os.getppid()
 
     @property
     def orphaned(self) -> bool:
         """The launcher that started this service is gone (its parent-death signal, SIGHUP,
-        came, or the parent changed): stop at once, skipping the waits and the final snapshot
-        of a clean stop, since replay's append log and the checkpoints already hold it."""
-        return self._orphaned or os.getppid() != self._parent_pid
+        came): stop at once, skipping the waits and the final snapshot of a clean stop, since
+        replay's append log and the checkpoints already hold it."""
+        return self._orphaned
 
     def _install_signals(self) -> None:
         def on_signal(signum: int, _frame: Any) -> None:

@@ -417,12 +417,16 @@ def test_two_action_closed_form_is_bit_identical_to_the_interval_search():
         core.VAR_FLOOR,
         core.TERMINAL_VAR,
     )
-    searched = core._prepare(*args, sort=True)
-    closed = core._prepare(*args, sort=False)
-    assert searched.order is not None and closed.order is None
-    q = searched
+    closed = core._prepare(*args, sort=True)
+    assert closed.order is None  # two actions are left unsorted
+    # The interval search on the same quantities sorted by descending target (elementwise
+    # terms, so gathering them after they are computed moves no bit).
+    order = torch.sort(closed.t, dim=1, descending=True).indices
+    q = closed._replace(
+        **{k: getattr(closed, k).gather(1, order) for k in "t v mubar varbar logc".split()}
+    )
     by_search = core._mixture_rows(q.t, q.v, q.mubar, q.varbar, q.logc)
-    inverse = torch.argsort(q.order, dim=1)
+    inverse = torch.argsort(order, dim=1)
     for want, got in zip(by_search, core._mixture(closed), strict=True):
         assert torch.equal(want.gather(1, inverse), got)
     moments = zip(core._moments(*by_search), core._moments(*core._mixture(closed)), strict=True)
