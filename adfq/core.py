@@ -1,4 +1,4 @@
-"""The ADFQ belief update: one pure, batched torch function (thesis 4.3-4.5, 4.8).
+"""The ADFQ belief update: one pure, batched function on torch tensors (thesis 4.3-4.5, 4.8).
 
 A Q-belief is a Gaussian N(mu, var) per state-action pair. Observing a
 transition (s, a, r, s') gives the likelihood of the TD target r + gamma * V(s')
@@ -17,6 +17,15 @@ The search runs for every component at once on [B, A, A+1] tensors of exact cums
 in chunks of rows so that the cost per transition does not grow with B. With two actions
 each component has one competitor and the same arithmetic needs no sort and no search
 (`_mixture_two`, bit-identical, half the time of a small batch).
+
+The arithmetic runs in numpy on the CPU, behind a torch interface (tensors in, tensors out on
+the input's device). A learner's batch is small (B = 32, A = 2 for CartPole: 64 numbers per
+tensor) and the update is about 80 elementwise operations, so the cost is all per-operation
+overhead: 1.5-2 us per small torch op against about 0.5 us per numpy ufunc, which halves a
+call at two actions (bench/adfq_update.py). The author's code also computed the ADFQ targets
+in numpy. Only the interval search over the [b, A, A+1] intermediates (A > 2) runs in torch,
+on views of the same arrays, where its vectorised kernels beat numpy's. A CUDA learner pays
+one small copy to the host and back per update.
 
 `fast_adfq_update` is Fast ADFQ (Eq 4.31): the same IVW components mubar_b,
 varbar_b, weighted by c_b * nu_b instead of the peak heights k*_b.
@@ -49,8 +58,7 @@ Decisions on edge cases (not all are in the thesis):
   component has nu_b = eps. A finite eps stops mattering once variances are
   tiny (log c_b ~ -1e10 next to log eps ~ -18): the weight then follows the TD
   target nearest the prior mean, while the limit keeps Eq 4.29-4.30's ordering.
-- Both functions run under `torch.no_grad()`: they produce targets, not a
-  differentiable graph.
+- The functions produce targets, not a differentiable graph: inputs are detached.
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ import functools
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -73,11 +82,24 @@ _LOG_2PI = math.log(2.0 * math.pi)
 # Rows per chunk of the mixture: about this many entries of its [b, A, A+1] intermediates
 # (measured best of 2^13 .. 2^17 on a 2 MiB-L2 core, bench/adfq_update.py).
 _CHUNK_ELEMENTS = 1 << 16
+_F64 = np.float64
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-def _per_row(
-    x: float | torch.Tensor, batch: int, name: str, like: torch.Tensor
-) -> float | torch.Tensor:
+def _array(x: torch.Tensor) -> np.ndarray:
+    """`x` as a float64 numpy array on the CPU (shares memory when it already is one)."""
+    return np.asarray(x.detach().cpu().numpy(), dtype=_F64)
+
+
+def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
+    """`x` as a tensor of `like`'s dtype on `like`'s device."""
+    dtype = _NUMPY_DTYPES.get(like.dtype)
+    if dtype is not None and like.device.type == "cpu":
+        return torch.from_numpy(np.ascontiguousarray(x, dtype=dtype))
+    return torch.from_numpy(x).to(device=like.device, dtype=like.dtype)
+
+
+def _per_row(x: float | torch.Tensor, batch: int, name: str) -> float | np.ndarray:
     """A float stays a float; a [B] tensor becomes float64 [B, 1]; other shapes raise."""
     if not torch.is_tensor(x):
         return float(x)
@@ -85,28 +107,28 @@ def _per_row(
         return float(x)
     if x.shape != (batch,):
         raise ValueError(f"{name}: expected a float or shape [{batch}], got {tuple(x.shape)}")
-    return x.to(dtype=torch.float64, device=like.device)[:, None]
+    return _array(x)[:, None]
 
 
 class _Prepared(NamedTuple):
-    """Float64 quantities shared by both updates.
+    """Float64 numpy quantities shared by both updates.
 
     Per sample [B]: mu, s (prior var), r, obs_var (terminal_var + sigma_w^2), terminal.
     Per next action [B, A], in descending order of the TD target when `sorted_by_target`:
     t (r + gamma mu'), v (gamma^2 var'), varbar, mubar (Eq 4.26), logc (log c_b, Eq 4.25).
     """
 
-    mu: torch.Tensor
-    s: torch.Tensor
-    r: torch.Tensor
-    obs_var: torch.Tensor | float
-    terminal: torch.Tensor
-    t: torch.Tensor
-    v: torch.Tensor
-    varbar: torch.Tensor
-    mubar: torch.Tensor
-    logc: torch.Tensor
-    order: torch.Tensor | None
+    mu: np.ndarray
+    s: np.ndarray
+    r: np.ndarray
+    obs_var: np.ndarray | float
+    terminal: np.ndarray
+    t: np.ndarray
+    v: np.ndarray
+    varbar: np.ndarray
+    mubar: np.ndarray
+    logc: np.ndarray
+    order: np.ndarray | None
 
 
 def _prepare(
@@ -145,66 +167,65 @@ def _prepare(
         raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
     if not var_floor > 0:
         raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
-
-    f64 = torch.float64
-    g = _per_row(gamma, batch, "gamma", prior_mean)
-    noise = _per_row(noise_var, batch, "noise_var", prior_mean)
-    noise = noise.clamp_min(0.0) if torch.is_tensor(noise) else max(noise, 0.0)
-    mu = prior_mean.to(f64)
-    s = prior_var.to(f64).clamp_min(var_floor)
-    r = reward.to(f64)
-    t = r[:, None] + g * next_means.to(f64)
-    nv = next_vars.to(f64)
+    g = _per_row(gamma, batch, "gamma")
+    noise = _per_row(noise_var, batch, "noise_var")
+    noise = np.maximum(noise, 0.0) if isinstance(noise, np.ndarray) else max(noise, 0.0)
+    mu = _array(prior_mean)
+    s = np.maximum(_array(prior_var), var_floor)
+    r = _array(reward)
+    t = r[:, None] + g * _array(next_means)
+    nv = _array(next_vars)
     order = None
     if sort and t.shape[1] != 2:
-        t, order = torch.sort(t, dim=1, descending=True)
-        nv = nv.gather(1, order)
-    v = (g * g * nv.clamp_min(var_floor)).clamp_min(_MIN_INTERNAL_VAR)
+        order = np.argsort(-t, axis=1, kind="stable")
+        t = np.take_along_axis(t, order, axis=1)
+        nv = np.take_along_axis(nv, order, axis=1)
+    v = np.maximum(g * g * np.maximum(nv, var_floor), _MIN_INTERNAL_VAR)
     vw = v + noise
     s_col, mu_col = s[:, None], mu[:, None]
     joint = s_col + vw
     varbar = s_col * vw / joint
     mubar = varbar * (mu_col / s_col + t / vw)
-    logc = -0.5 * (_LOG_2PI + torch.log(joint)) - 0.5 * (t - mu_col).square() / joint
-    obs_var = terminal_var + (noise[:, 0] if torch.is_tensor(noise) else noise)
-    return _Prepared(mu, s, r, obs_var, terminal, t, v, varbar, mubar, logc, order)
+    logc = -0.5 * (_LOG_2PI + np.log(joint)) - 0.5 * np.square(t - mu_col) / joint
+    obs_var = terminal_var + (noise[:, 0] if isinstance(noise, np.ndarray) else noise)
+    terminal_rows = terminal.detach().cpu().numpy()
+    return _Prepared(mu, s, r, obs_var, terminal_rows, t, v, varbar, mubar, logc, order)
 
 
 def _finish(
-    q: _Prepared, mean: torch.Tensor, var: torch.Tensor, var_floor: float, dtype: torch.dtype
+    q: _Prepared, mean: np.ndarray, var: np.ndarray, var_floor: float, like: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Put the terminal posterior where s' is terminal, floor the variance, cast to `dtype`.
+    """Put the terminal posterior where s' is terminal, floor the variance, return tensors
+    of `like`'s dtype and device.
 
     The terminal posterior is the Gaussian product of the prior with N(r, terminal_var +
     sigma_w^2).
     """
     term_var = q.s * q.obs_var / (q.s + q.obs_var)
     term_mean = term_var * (q.mu / q.s + q.r / q.obs_var)
-    mean = torch.where(q.terminal, term_mean, mean)
-    var = torch.where(q.terminal, term_var, var).clamp_min(var_floor)
-    return mean.to(dtype), var.to(dtype)
+    mean = np.where(q.terminal, term_mean, mean)
+    var = np.maximum(np.where(q.terminal, term_var, var), var_floor)
+    return _tensor(mean, like), _tensor(var, like)
 
 
 @functools.lru_cache(maxsize=64)
-def _masks(
-    num_actions: int, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _masks(num_actions: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Constant masks over (component p, candidate c = 0 .. A) and (p, sorted position j).
 
     Returns (keep [A, A+1] float64: 0 where c = p + 1, i.e. where position p itself would
     enter the sums; is_self [A, A+1] bool: c = p; others [A, A-1] int64: row p lists the
     positions other than p, in order).
     """
-    c = torch.arange(num_actions + 1, device=device)
-    p = torch.arange(num_actions, device=device)[:, None]
+    c = torch.arange(num_actions + 1)
+    p = torch.arange(num_actions)[:, None]
     keep = (c != p + 1).to(torch.float64)
     j = c[None, : num_actions - 1]
     return keep, c == p, j + (j >= p).long()
 
 
 def _mixture_rows(
-    t: torch.Tensor, v: torch.Tensor, mubar: torch.Tensor, varbar: torch.Tensor, logc: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    t: np.ndarray, v: np.ndarray, mubar: np.ndarray, varbar: np.ndarray, logc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The mixture of Eq 4.20 for rows of targets sorted in descending order (all [b, A]).
 
     Returns (mu_star, var_star, log_k), each [b, A]; log_k is the log peak height Eq 4.19.
@@ -212,62 +233,67 @@ def _mixture_rows(
     its sums of 1 / v and t / v are exact cumsums over the sorted row with position p zeroed
     (no subtraction), held in [b, A, A+1] intermediates. Candidate c = p repeats c = p + 1's
     active set with the wrong next target, so it is never taken.
+
+    The search over those intermediates runs in torch on views of the arrays (its vectorised
+    kernels are 2-5 times faster than numpy's on [b, A, A+1] for A >= 12); it uses only
+    exactly rounded operations, and the logs are taken in numpy as in `_mixture_two`, so two
+    actions give the same bits either way.
     """
     rows, num_actions = t.shape
-    keep, is_self, others = _masks(num_actions, t.device)
-    pair = F.pad(torch.stack((v.reciprocal(), t / v), dim=1), (1, 0))  # [b, 2, A+1]
+    keep, is_self, others = _masks(num_actions)
+    tt, vt = torch.from_numpy(t), torch.from_numpy(v)
+    pair = F.pad(torch.stack((vt.reciprocal(), tt / vt), dim=1), (1, 0))  # [b, 2, A+1]
     sums = (pair[:, :, None] * keep).cumsum(dim=3)  # [b, 2, A, A+1]
-    prec_bar = varbar.reciprocal()
+    prec_bar = torch.from_numpy(varbar).reciprocal()
     den = prec_bar[:, :, None] + sums[:, 0]
-    mu_c = ((mubar * prec_bar)[:, :, None] + sums[:, 1]) / den
-    next_target = torch.where(is_self, math.inf, F.pad(t, (0, 1), value=-math.inf)[:, None])
+    mu_c = ((torch.from_numpy(mubar) * prec_bar)[:, :, None] + sums[:, 1]) / den
+    next_target = torch.where(is_self, math.inf, F.pad(tt, (0, 1), value=-math.inf)[:, None])
     c_star = torch.argmax((mu_c >= next_target).to(torch.int8), dim=2, keepdim=True)
     mu_star = mu_c.gather(2, c_star)
-    var_star = den.gather(2, c_star).squeeze(2).reciprocal()
-
+    var_star = den.gather(2, c_star).squeeze(2).reciprocal().numpy()
     # The active competitors: sorted positions j < c_star other than p (summed over the
     # others only, in order, as the reduction order fixes the last bit).
-    active = torch.arange(num_actions, device=t.device) < c_star
-    excess_sq = (t[:, None] - mu_star).square() / v[:, None]
+    active = torch.arange(num_actions) < c_star
+    excess_sq = (tt[:, None] - mu_star).square() / vt[:, None]
     excess_sq = torch.where(active, excess_sq, 0.0).gather(2, others.expand(rows, -1, -1))
-    penalty = 0.5 * excess_sq.sum(dim=2)
-    mu_star = mu_star.squeeze(2)
+    penalty = 0.5 * excess_sq.sum(dim=2).numpy()
+    mu_star_rows = mu_star.squeeze(2).numpy()
     log_k = (
         logc
-        + 0.5 * (torch.log(var_star) - torch.log(varbar))
-        - 0.5 * (mu_star - mubar).square() / varbar
+        + 0.5 * (np.log(var_star) - np.log(varbar))
+        - 0.5 * np.square(mu_star_rows - mubar) / varbar
         - penalty
     )
-    return mu_star, var_star, log_k
+    return mu_star_rows, var_star, log_k
 
 
-def _mixture_two(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _mixture_two(q: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`_mixture_rows` for two actions, unsorted: each component has one competitor.
 
     Component b's competitor is the other action b'; it is active when the IVW mean lies below
     t_b'. Every sum of `_mixture_rows` then has one term or none, so the same operations in the
-    same order give the same bits in about a third of the tensor ops (small batches are all
+    same order give the same bits in about a third of the operations (small batches are all
     per-op overhead). Returns (mu_star, var_star, log_k), [B, 2], in action order.
     """
-    t_other, v_other = q.t.flip(1), q.v.flip(1)
-    prec_bar = q.varbar.reciprocal()
+    t_other, v_other = q.t[:, ::-1], q.v[:, ::-1]
+    prec_bar = 1.0 / q.varbar
     mubar_prec = q.mubar * prec_bar
     alone = mubar_prec / prec_bar
     active = ~(alone >= t_other)
-    den = torch.where(active, prec_bar + v_other.reciprocal(), prec_bar)
-    mu_star = torch.where(active, (mubar_prec + t_other / v_other) / den, alone)
-    var_star = den.reciprocal()
-    penalty = torch.where(active, 0.5 * ((t_other - mu_star).square() / v_other), 0.0)
+    den = np.where(active, prec_bar + 1.0 / v_other, prec_bar)
+    mu_star = np.where(active, (mubar_prec + t_other / v_other) / den, alone)
+    var_star = 1.0 / den
+    penalty = np.where(active, 0.5 * (np.square(t_other - mu_star) / v_other), 0.0)
     log_k = (
         q.logc
-        + 0.5 * (torch.log(var_star) - torch.log(q.varbar))
-        - 0.5 * (mu_star - q.mubar).square() / q.varbar
+        + 0.5 * (np.log(var_star) - np.log(q.varbar))
+        - 0.5 * np.square(mu_star - q.mubar) / q.varbar
         - penalty
     )
     return mu_star, var_star, log_k
 
 
-def _mixture(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _mixture(q: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`_mixture_rows` over the batch in chunks of about `_CHUNK_ELEMENTS` [A, A+1] entries.
 
     Chunking keeps the [b, 2, A, A+1] intermediates in cache, so the cost per transition does
@@ -284,21 +310,26 @@ def _mixture(q: _Prepared) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     if batch <= rows:
         return _mixture_rows(*parts)
     chunks = [_mixture_rows(*(x[i : i + rows] for x in parts)) for i in range(0, batch, rows)]
-    mu_star, var_star, log_k = (torch.cat(c) for c in zip(*chunks, strict=True))
+    mu_star, var_star, log_k = (np.concatenate(c) for c in zip(*chunks, strict=True))
     return mu_star, var_star, log_k
 
 
+def _softmax(log_w: np.ndarray) -> np.ndarray:
+    """Normalised weights of unnormalised log-weights [B, A], along A."""
+    w = np.exp(log_w - log_w.max(axis=1, keepdims=True))
+    return w / w.sum(axis=1, keepdims=True)
+
+
 def _moments(
-    means: torch.Tensor, variances: torch.Tensor, log_w: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+    means: np.ndarray, variances: np.ndarray, log_w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of a Gaussian mixture with unnormalised log-weights: [B], [B]."""
-    w = torch.softmax(log_w, dim=1)
-    mean = (w * means).sum(dim=1)
-    var = (w * (variances + (means - mean[:, None]).square())).sum(dim=1)
+    w = _softmax(log_w)
+    mean = (w * means).sum(axis=1)
+    var = (w * (variances + np.square(means - mean[:, None]))).sum(axis=1)
     return mean, var
 
 
-@torch.no_grad()
 def adfq_mixture(
     prior_mean: torch.Tensor,
     prior_var: torch.Tensor,
@@ -314,26 +345,23 @@ def adfq_mixture(
 
     Args are as for `adfq_update` (no terminal handling). Returns float64
     (mu_star [B, A], var_star [B, A], weight [B, A]) indexed by next action b,
-    with weights summing to one over b (w*_b of Eq 4.20).
+    with weights summing to one over b (w*_b of Eq 4.20), on `prior_mean`'s device.
     """
-    terminal = torch.zeros(prior_mean.shape, dtype=torch.bool, device=prior_mean.device)
+    terminal = torch.zeros(prior_mean.shape, dtype=torch.bool)
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor, TERMINAL_VAR, sort=True,
     )  # fmt: skip
     mu_star, var_star, log_k = _mixture(q)
-    weight = torch.softmax(log_k, dim=1)
-    if q.order is None:
-        return mu_star, var_star, weight
-    inverse = torch.argsort(q.order, dim=1)
-    return (
-        mu_star.gather(1, inverse),
-        var_star.gather(1, inverse),
-        weight.gather(1, inverse),
-    )
+    parts = [mu_star, var_star, _softmax(log_k)]
+    if q.order is not None:
+        inverse = np.argsort(q.order, axis=1)
+        parts = [np.take_along_axis(x, inverse, axis=1) for x in parts]
+    like = torch.empty(0, dtype=torch.float64, device=prior_mean.device)
+    mu_out, var_out, weight_out = (_tensor(x, like) for x in parts)
+    return mu_out, var_out, weight_out
 
 
-@torch.no_grad()
 def adfq_update(
     prior_mean: torch.Tensor,
     prior_var: torch.Tensor,
@@ -363,7 +391,7 @@ def adfq_update(
             posterior variance on output (not of gamma^2 next_vars inside the update).
 
     Returns:
-        (post_mean [B], post_var [B]) in the dtype of `prior_mean`.
+        (post_mean [B], post_var [B]) in the dtype and on the device of `prior_mean`.
 
     Raises:
         ValueError: on a shape or dtype mismatch.
@@ -372,10 +400,9 @@ def adfq_update(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor, terminal_var, sort=True,
     )  # fmt: skip
-    return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean.dtype)
+    return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean)
 
 
-@torch.no_grad()
 def fast_adfq_update(
     prior_mean: torch.Tensor,
     prior_var: torch.Tensor,
@@ -400,7 +427,7 @@ def fast_adfq_update(
         (0: the limit eps -> 0, see the module docstring).
 
     Returns:
-        (post_mean [B], post_var [B]) in the dtype of `prior_mean`.
+        (post_mean [B], post_var [B]) in the dtype and on the device of `prior_mean`.
 
     Raises:
         ValueError: on a shape or dtype mismatch, or eps outside [0, 1].
@@ -413,18 +440,18 @@ def fast_adfq_update(
     )  # fmt: skip
     t = q.t
     if t.shape[1] > 1:
-        top2 = torch.topk(t, 2, dim=1)
-        best = top2.values[:, :1]
-        second = top2.values[:, 1:]
-        is_best = torch.zeros_like(t, dtype=torch.bool).scatter_(1, top2.indices[:, :1], True)
-        threshold = torch.where(is_best, second, best)
+        best_index = np.argmax(t, axis=1)[:, None]
+        is_best = np.arange(t.shape[1]) == best_index
+        best = np.take_along_axis(t, best_index, axis=1)
+        second = np.where(is_best, -math.inf, t).max(axis=1, keepdims=True)
+        threshold = np.where(is_best, second, best)
         small = q.mubar < threshold
         if eps > 0:
-            log_nu = torch.where(small, math.log(eps), 0.0)
+            log_nu = np.where(small, math.log(eps), 0.0)
         else:
-            excluded = small & ~small.all(dim=1, keepdim=True)
-            log_nu = torch.where(excluded, -math.inf, 0.0)
+            excluded = small & ~small.all(axis=1, keepdims=True)
+            log_nu = np.where(excluded, -math.inf, 0.0)
     else:
-        log_nu = torch.zeros_like(t)
+        log_nu = np.zeros_like(t)
     mean, var = _moments(q.mubar, q.varbar, q.logc + log_nu)
-    return _finish(q, mean, var, var_floor, prior_mean.dtype)
+    return _finish(q, mean, var, var_floor, prior_mean)

@@ -4,10 +4,12 @@ Measured side by side in one run, for B in {1, 64, 1024, 4096} transitions and A
 next actions, on the same random beliefs (variances 1e-4 ... 1e2, 5 % terminal):
 - `before`: `adfq_update` as it was before issue 10 (bench/_adfq_update_before.py, one
   [B, A, A-1] pass over the whole batch);
-- `after`: `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows);
+- `after`: `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows, a
+  closed form for two actions, the arithmetic in numpy);
 - the DQN target r + gamma * max_b mu(s', b) on the same batch, the cost floor of any
   Q-learning-style target.
-Both ADFQ versions are checked to give bit-identical results on every shape first.
+Both ADFQ versions are checked to agree on every shape first, to `AGREE_RTOL` relative (the
+last bits differ: numpy's log and exp are not torch's); the largest difference is printed.
 
 Timing: the calling thread's CPU time (`time.thread_time`), so that other processes on a shared
 machine slow the figures less than wall time would; rounds of before and after alternate and
@@ -38,6 +40,7 @@ BATCHES = (1, 64, 1024, 4096)
 ACTIONS = (2, 12, 18)
 GAMMA = 0.99
 ROUNDS = 5
+AGREE_RTOL = 1e-9
 
 
 def _inputs(batch: int, actions: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -90,6 +93,7 @@ def main() -> None:
     table.add_column("cost vs B=64", justify="right")
     table.add_column("DQN target tr/s", justify="right")
     cost_64: dict[int, float] = {}
+    worst = 0.0
     with torch.no_grad():
         for batch in BATCHES:
             for actions in ACTIONS:
@@ -97,7 +101,9 @@ def main() -> None:
                 for old, new in zip(
                     adfq_update_before(gamma=GAMMA, **x), adfq_update(gamma=GAMMA, **x), strict=True
                 ):
-                    if not torch.equal(old, new):
+                    diff = ((new - old).abs() / old.abs().clamp_min(1e-300)).max().item()
+                    worst = max(worst, diff)
+                    if diff > AGREE_RTOL:
                         raise SystemExit(f"B={batch} A={actions}: after differs from before")
 
                 def before(x: dict[str, torch.Tensor] = x) -> object:
@@ -125,7 +131,9 @@ def main() -> None:
                     rel,
                     f"{r_dqn:,.0f}",
                 )
-    Console(width=140).print(table)
+    console = Console(width=140)
+    console.print(table)
+    console.print(f"largest relative difference after vs before: {worst:.1e}")
 
 
 if __name__ == "__main__":

@@ -421,14 +421,17 @@ def test_two_action_closed_form_is_bit_identical_to_the_interval_search():
     assert closed.order is None  # two actions are left unsorted
     # The interval search on the same quantities sorted by descending target (elementwise
     # terms, so gathering them after they are computed moves no bit).
-    order = torch.sort(closed.t, dim=1, descending=True).indices
+    order = np.argsort(-closed.t, axis=1, kind="stable")
     q = closed._replace(
-        **{k: getattr(closed, k).gather(1, order) for k in "t v mubar varbar logc".split()}
+        **{
+            k: np.take_along_axis(getattr(closed, k), order, axis=1)
+            for k in "t v mubar varbar logc".split()
+        }
     )
     by_search = core._mixture_rows(q.t, q.v, q.mubar, q.varbar, q.logc)
-    inverse = torch.argsort(order, dim=1)
+    inverse = np.argsort(order, axis=1)
     for want, got in zip(by_search, core._mixture(closed), strict=True):
-        assert torch.equal(want.gather(1, inverse), got)
+        assert np.array_equal(np.take_along_axis(want, inverse, axis=1), got)
     moments = zip(core._moments(*by_search), core._moments(*core._mixture(closed)), strict=True)
     for want, got in moments:
-        assert torch.equal(want, got)
+        assert np.array_equal(want, got)
