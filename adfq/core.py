@@ -71,7 +71,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["adfq_update", "adfq_mixture", "fast_adfq_update", "VAR_FLOOR", "TERMINAL_VAR"]
+__all__ = [
+    "adfq_update",
+    "adfq_rho_update",
+    "adfq_mixture",
+    "fast_adfq_update",
+    "VAR_FLOOR",
+    "TERMINAL_VAR",
+]
 
 VAR_FLOOR = 1e-10
 TERMINAL_VAR = 1e-3
@@ -97,6 +104,11 @@ def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
     if dtype is not None and like.device.type == "cpu":
         return torch.from_numpy(np.ascontiguousarray(x, dtype=dtype))
     return torch.from_numpy(x).to(device=like.device, dtype=like.dtype)
+
+
+def _variance(x: torch.Tensor, rho: bool) -> np.ndarray:
+    """Variances as float64: `x` itself, or exp(-2 x) when `x` holds rho = -log sigma."""
+    return np.exp(-2.0 * _array(x)) if rho else _array(x)
 
 
 def _per_row(x: float | torch.Tensor, batch: int, name: str) -> float | np.ndarray:
@@ -143,8 +155,12 @@ def _prepare(
     var_floor: float,
     terminal_var: float,
     sort: bool,
+    rho: bool = False,
 ) -> _Prepared:
     """Validate shapes and build the float64 quantities of `_Prepared`.
+
+    With `rho`, `prior_var` and `next_vars` hold rho = -log sigma instead (the deep network's
+    parameterisation), and the variances are exp(-2 rho), taken in float64.
 
     With `sort`, the per-action quantities come in descending order of t (the order the
     mixture's interval search needs) and `order` holds the permutation; sorting t before the
@@ -171,10 +187,10 @@ def _prepare(
     noise = _per_row(noise_var, batch, "noise_var")
     noise = np.maximum(noise, 0.0) if isinstance(noise, np.ndarray) else max(noise, 0.0)
     mu = _array(prior_mean)
-    s = np.maximum(_array(prior_var), var_floor)
+    s = np.maximum(_variance(prior_var, rho), var_floor)
     r = _array(reward)
     t = r[:, None] + g * _array(next_means)
-    nv = _array(next_vars)
+    nv = _variance(next_vars, rho)
     order = None
     if sort and t.shape[1] != 2:
         order = np.argsort(-t, axis=1, kind="stable")
@@ -193,10 +209,9 @@ def _prepare(
 
 
 def _finish(
-    q: _Prepared, mean: np.ndarray, var: np.ndarray, var_floor: float, like: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Put the terminal posterior where s' is terminal, floor the variance, return tensors
-    of `like`'s dtype and device.
+    q: _Prepared, mean: np.ndarray, var: np.ndarray, var_floor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Put the terminal posterior where s' is terminal and floor the variance: [B], [B].
 
     The terminal posterior is the Gaussian product of the prior with N(r, terminal_var +
     sigma_w^2).
@@ -205,7 +220,7 @@ def _finish(
     term_mean = term_var * (q.mu / q.s + q.r / q.obs_var)
     mean = np.where(q.terminal, term_mean, mean)
     var = np.maximum(np.where(q.terminal, term_var, var), var_floor)
-    return _tensor(mean, like), _tensor(var, like)
+    return mean, var
 
 
 @functools.lru_cache(maxsize=64)
@@ -400,7 +415,42 @@ def adfq_update(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor, terminal_var, sort=True,
     )  # fmt: skip
-    return _finish(q, *_moments(*_mixture(q)), var_floor, prior_mean)
+    mean, var = _finish(q, *_moments(*_mixture(q)), var_floor)
+    return _tensor(mean, prior_mean), _tensor(var, prior_mean)
+
+
+def adfq_rho_update(
+    prior_mean: torch.Tensor,
+    prior_rho: torch.Tensor,
+    next_means: torch.Tensor,
+    next_rho: torch.Tensor,
+    reward: torch.Tensor,
+    gamma: float | torch.Tensor,
+    terminal: torch.Tensor,
+    noise_var: float | torch.Tensor = 0.0,
+    *,
+    terminal_var: float = TERMINAL_VAR,
+    var_floor: float = VAR_FLOOR,
+) -> torch.Tensor:
+    """`adfq_update` for beliefs held as (mu, rho = -log sigma), the deep network's outputs
+    (thesis 5.3), with every target of the deep ADFQ loss out of one call.
+
+    Args: as `adfq_update`, with `prior_rho` [B] and `next_rho` [B, A] in place of the
+        variances (which are exp(-2 rho), then floored at `var_floor`).
+
+    Returns:
+        [B, 3] in the dtype and on the device of `prior_mean`: the posterior's mean, its
+        rho = -log sigma and its sigma, computed in float64 before the one cast.
+
+    Raises:
+        ValueError: on a shape or dtype mismatch.
+    """
+    q = _prepare(
+        prior_mean, prior_rho, next_means, next_rho, reward, gamma, terminal, noise_var,
+        var_floor, terminal_var, sort=True, rho=True,
+    )  # fmt: skip
+    mean, var = _finish(q, *_moments(*_mixture(q)), var_floor)
+    return _tensor(np.stack((mean, -0.5 * np.log(var), np.sqrt(var)), axis=1), prior_mean)
 
 
 def fast_adfq_update(
@@ -453,5 +503,5 @@ def fast_adfq_update(
             log_nu = np.where(excluded, -math.inf, 0.0)
     else:
         log_nu = np.zeros_like(t)
-    mean, var = _moments(q.mubar, q.varbar, q.logc + log_nu)
-    return _finish(q, mean, var, var_floor, prior_mean)
+    mean, var = _finish(q, *_moments(q.mubar, q.varbar, q.logc + log_nu), var_floor)
+    return _tensor(mean, prior_mean), _tensor(var, prior_mean)

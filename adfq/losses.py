@@ -2,11 +2,11 @@
 
 ``ADFQLoss`` (thesis 5.3, Fig 5.1): for every minibatch sample the target network's beliefs at
 (s, a) (the prior) and at every (s', b) go through the ADFQ posterior update
-(``adfq.core.adfq_update``, Eq 4.16-4.22, one batched call), giving the desired mean mu^ADFQ and
-standard deviation sigma^ADFQ; the online network is fitted with a Huber loss on the mean plus a
-Huber loss on rho = -log sigma (what the published experiments used) or, optionally, on sigma
-itself (as the text of 5.3 writes it). Only ``terminated`` ends the bootstrap: a time-limit
-truncation is not terminal. Per-sample priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ|
+(``adfq.core.adfq_rho_update``, Eq 4.16-4.22 on the network's (mu, rho), one batched call),
+giving the desired mean mu^ADFQ and standard deviation sigma^ADFQ; the online network is
+fitted with a Huber loss on the mean plus a Huber loss on rho = -log sigma (what the published
+experiments used) or, optionally, on sigma itself (as the text of 5.3 writes it). Only
+``terminated`` ends the bootstrap: a time-limit truncation is not terminal. Per-sample priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ|
 feed prioritised replay. DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss``
 (``LeanDQNLoss``: the same loss, computed without its per-call TensorDict bookkeeping). Both
 call the target network through a copy bound to the target parameters (``_TargetNet``).
@@ -19,6 +19,7 @@ Batch layout (``transition_tensordict`` builds it from the flat replay batch): `
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -33,7 +34,7 @@ from torchrl.data import Categorical
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule, SoftUpdate
 
-from adfq.core import adfq_update
+from adfq.core import adfq_rho_update
 
 if TYPE_CHECKING:
     from adfq.config import RunConfig
@@ -169,6 +170,13 @@ class ADFQLoss(LossModule):
         # Replay batches carry no validity masks: none is looked for in every batch.
         self.loss_mask_key = None
 
+    @staticmethod
+    @functools.lru_cache(maxsize=8)
+    def _head_offsets(num_actions: int, device: torch.device) -> torch.Tensor:
+        """[0, A]: added to the action, the columns of mu(s, a) and rho(s, a) in the packed
+        [B, 2A] output."""
+        return torch.tensor([0, num_actions], device=device)
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # The ADFQ target is computed in closed form; there is no value estimator to forward to.
         return None
@@ -196,35 +204,34 @@ class ADFQLoss(LossModule):
         # [B, 2] loss, which halves the autograd graph behind the network.
         beliefs = packed_beliefs(self.value_network.module, obs)
         num_actions = beliefs.shape[1] // 2
-        index = torch.cat((action, action + num_actions), dim=1)
+        index = action + self._head_offsets(num_actions, action.device)  # [B, 2]
         pred = beliefs.gather(1, index)  # [B, 2]: mu(s, a), rho(s, a)
 
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
             target = self._target.packed(torch.cat([obs, next_obs], dim=0))
             prior = target[:batch].gather(1, index)
-            next_var = torch.exp(-2.0 * target[batch:, num_actions:]).clamp_min(self.var_floor)
-            post_mean, post_var = adfq_update(
+            # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
+            post = adfq_rho_update(
                 prior[:, 0],
-                torch.exp(-2.0 * prior[:, 1]).clamp_min(self.var_floor),
+                prior[:, 1],
                 target[batch:, :num_actions],
-                next_var,
-                reward.to(target.dtype),
+                target[batch:, num_actions:],
+                reward,
                 self.gamma,
                 terminated,
                 self.noise_var,
                 var_floor=self.var_floor,
             )
-            target_rho = -0.5 * torch.log(post_var)
-            target_sigma = torch.sqrt(post_var)
-            wanted = torch.stack((post_mean, target_rho), dim=1)
+            wanted = post[:, :2]
             priority = (pred - wanted).abs().sum(dim=1)
+            post_mean, target_sigma = post[:, 0], post[:, 2]
 
         if self.loss_on == "rho":
             fitted = pred
         else:
             fitted = torch.stack((pred[:, 0], torch.exp(-pred[:, 1])), dim=1)
-            wanted = torch.stack((post_mean, target_sigma), dim=1)
+            wanted = post[:, ::2]
         losses = F.huber_loss(fitted, wanted, reduction="none", delta=self.huber_delta)
         tensordict.set(keys.priority, priority)
         weights = self._maybe_get_priority_weight(tensordict)

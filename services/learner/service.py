@@ -4,7 +4,9 @@ A prefetch thread keeps several sample queries to `replay/sample` in flight and 
 replies into a small bounded queue of TensorDicts, so the update loop never waits on a network
 round trip or a decode (replay's rate limiter still grants every sample). Every
 `publish_every` updates the weights go out on `weights` (BLOCK, their own priority) and a
-queryable on the same key answers late joiners with the latest version. Priorities go
+queryable on the same key answers late joiners with the latest version; encoding and sending
+run on their own thread (`WeightsBroadcaster`), so a large network (ATTN: 2.9 MB, about 3 ms to
+encode and send) does not stall the updates. Priorities go
 back on `replay/priorities` when replay is prioritised. Checkpoints (weights, target,
 optimiser, step, version) are written after the first update, every
 `learner.checkpoint_every_updates` updates or `checkpoint_every_s` seconds and on SIGTERM,
@@ -165,6 +167,64 @@ class Prefetcher:
             return None
 
 
+class WeightsBroadcaster:
+    """Encodes and publishes weights on a background thread, always the newest waiting.
+
+    The update loop hands over a CPU copy of the weights (`submit`) and goes on training; the
+    thread encodes it, keeps the bytes for late joiners (`latest`) and puts them on `weights`.
+    A copy submitted while the previous one is still being sent replaces any older one still
+    waiting, so actors always get the newest version and versions only increase. `close`
+    sends what is still waiting before the session closes.
+    """
+
+    def __init__(self, shell: ServiceShell, publisher: Any) -> None:
+        self.shell = shell
+        self.publisher = publisher
+        self._waiting: wire.Weights | None = None
+        self._latest = b""
+        self._wake = threading.Condition()
+        self._closing = False
+        self._thread = threading.Thread(target=self._loop, name="learner-weights", daemon=True)
+        self._thread.start()
+
+    def submit(self, msg: wire.Weights) -> None:
+        """Queue `msg` (its tensors must not change afterwards) in place of any waiting one."""
+        with self._wake:
+            self._waiting = msg
+            self._wake.notify()
+
+    def latest(self) -> bytes | None:
+        """The encoded newest version sent, for the queryable (None before the first)."""
+        with self._wake:
+            return self._latest or None
+
+    def _loop(self) -> None:
+        while True:
+            with self._wake:
+                while self._waiting is None and not self._closing:
+                    self._wake.wait()
+                msg, self._waiting = self._waiting, None
+            if msg is None:
+                return
+            self._send(msg)
+
+    def _send(self, msg: wire.Weights) -> None:
+        try:
+            data = wire.encode(msg, self.shell.run)
+            with self._wake:
+                self._latest = data
+            self.publisher.put(data)
+        except Exception:  # a failed send must not end the broadcasts
+            self.shell.log.exception("weights version %d not sent", msg.version)
+
+    def close(self) -> None:
+        """Stop the thread once it has sent what is waiting."""
+        with self._wake:
+            self._closing = True
+            self._wake.notify()
+        self._thread.join()
+
+
 class LearnerService:
     """The learner loop. `run()` returns when the shell's stop event is set."""
 
@@ -188,16 +248,17 @@ class LearnerService:
         self.reserved = reserve_versions(self.high_water_file, self.core.version)
         self._checkpointed_step = self.core.step
         keys = shell.keys
-        self.weights_pub = shell.own(declare_publisher(shell.session, keys.weights, WEIGHTS))
+        weights_pub = shell.own(declare_publisher(shell.session, keys.weights, WEIGHTS))
         self.priorities_pub = shell.own(
             declare_publisher(shell.session, keys.replay_priorities, CONTROL)
         )
-        self._latest = b""
-        self._latest_lock = threading.Lock()
+        self.broadcaster = WeightsBroadcaster(shell, weights_pub)
         self._last_publish = 0.0
         self._unpublished = False
         self.publish_weights()
-        self.weights_queryable = shell.own(serve(shell.session, keys.weights, self._serve_latest))
+        self.weights_queryable = shell.own(
+            serve(shell.session, keys.weights, lambda _request: self.broadcaster.latest())
+        )
         self.prefetch = Prefetcher(
             shell, cfg.learner.batch_size, batches_per_reply(obs_space, cfg.learner.batch_size)
         )
@@ -207,19 +268,13 @@ class LearnerService:
         self._rate = (time.monotonic(), self.core.step)
         self.idle_s = 0.0
 
-    def _serve_latest(self, _request: bytes | None) -> bytes | None:
-        with self._latest_lock:
-            return self._latest or None
-
     def publish_weights(self) -> None:
-        """Encode the current weights once; publish them and keep them for late joiners."""
+        """Hand a copy of the current weights to the broadcaster (reserving versions first)."""
         if self.core.version >= self.reserved:
             self.reserved = reserve_versions(self.high_water_file, self.core.version)
-        msg = wire.Weights(self.core.version, self.core.step, self.core.state_dict())
-        data = wire.encode(msg, self.shell.run)
-        with self._latest_lock:
-            self._latest = data
-        self.weights_pub.put(data)
+        self.broadcaster.submit(
+            wire.Weights(self.core.version, self.core.step, self.core.state_dict())
+        )
         self._last_publish = time.monotonic()
         self._unpublished = False
 
@@ -238,6 +293,7 @@ class LearnerService:
                 shell.publish_stats(self._stats())
         if self._unpublished:
             self.publish_weights()
+        self.broadcaster.close()
         self.checkpoint()
         shell.publish_stats(self._stats())
 
