@@ -278,3 +278,40 @@ def test_cli_mistakes_get_one_line_not_a_traceback(tmp_path):
     assert done.returncode == 2 and "draws tracking runs" in done.stdout
     for output in (done.stdout, done.stderr):
         assert "Traceback" not in output
+
+
+def test_weights_broadcaster_sends_the_newest_and_flushes_on_close(tmp_path):
+    """Versions submitted faster than they are sent are replaced by newer ones, never sent
+    out of order; the last one submitted is sent and served to late joiners before close
+    returns."""
+    from adfq.transport import WEIGHTS, subscribe
+    from services.learner.service import WeightsBroadcaster
+
+    cfg = _cfg(tmp_path)
+    endpoint = local_endpoint()
+    shell = ServiceShell("learner", "0", cfg, tmp_path, Endpoints(listen=[endpoint]))
+    listener = open_session("peer", [], [endpoint], False)
+    try:
+        inbox = subscribe(listener, shell.keys.weights, capacity=256)
+        publisher = declare_publisher(shell.session, shell.keys.weights, WEIGHTS)
+        time.sleep(0.5)  # the subscription reaches the publisher
+        broadcaster = WeightsBroadcaster(shell, publisher)
+        state = {"w": torch.randn(256, 256)}
+        for version in range(1, 41):
+            broadcaster.submit(wire.Weights(version, version, state))
+        broadcaster.close()
+        latest = wire.decode(broadcaster.latest() or b"", wire.Weights, cfg.name)
+        assert latest.version == 40
+        seen: list[int] = []
+        deadline = time.monotonic() + 5.0
+        while (not seen or seen[-1] != 40) and time.monotonic() < deadline:
+            sample = inbox.recv(timeout=0.2)
+            if sample is not None:
+                seen.append(wire.decode(sample.payload.to_bytes(), wire.Weights, cfg.name).version)
+        assert seen and seen[-1] == 40
+        assert seen == sorted(set(seen))  # increasing, no repeats
+        assert len(seen) < 40  # versions that waited behind a send were replaced, not queued
+    finally:
+        listener.close()
+        shell.stop.set()
+        shell.close()
