@@ -93,8 +93,14 @@ _F64 = np.float64
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-def _array(x: torch.Tensor) -> np.ndarray:
+Values = torch.Tensor | np.ndarray
+"""What `_prepare` reads: the public functions' tensors, or arrays they derived from them."""
+
+
+def _array(x: Values) -> np.ndarray:
     """`x` as a float64 numpy array on the CPU (shares memory when it already is one)."""
+    if isinstance(x, np.ndarray):
+        return np.asarray(x, dtype=_F64)
     return np.asarray(x.detach().cpu().numpy(), dtype=_F64)
 
 
@@ -104,11 +110,6 @@ def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
     if dtype is not None and like.device.type == "cpu":
         return torch.from_numpy(np.ascontiguousarray(x, dtype=dtype))
     return torch.from_numpy(x).to(device=like.device, dtype=like.dtype)
-
-
-def _variance(x: torch.Tensor, rho: bool) -> np.ndarray:
-    """Variances as float64: `x` itself, or exp(-2 x) when `x` holds rho = -log sigma."""
-    return np.exp(-2.0 * _array(x)) if rho else _array(x)
 
 
 def _per_row(x: float | torch.Tensor, batch: int, name: str) -> float | np.ndarray:
@@ -144,53 +145,51 @@ class _Prepared(NamedTuple):
 
 
 def _prepare(
-    prior_mean: torch.Tensor,
-    prior_var: torch.Tensor,
-    next_means: torch.Tensor,
-    next_vars: torch.Tensor,
-    reward: torch.Tensor,
+    prior_mean: Values,
+    prior_var: Values,
+    next_means: Values,
+    next_vars: Values,
+    reward: Values,
     gamma: float | torch.Tensor,
-    terminal: torch.Tensor,
+    terminal: Values,
     noise_var: float | torch.Tensor,
     var_floor: float,
     terminal_var: float,
     sort: bool,
-    rho: bool = False,
 ) -> _Prepared:
     """Validate shapes and build the float64 quantities of `_Prepared`.
-
-    With `rho`, `prior_var` and `next_vars` hold rho = -log sigma instead (the deep network's
-    parameterisation), and the variances are exp(-2 rho), taken in float64.
 
     With `sort`, the per-action quantities come in descending order of t (the order the
     mixture's interval search needs) and `order` holds the permutation; sorting t before the
     derived terms are computed saves one gather per term. Two actions need no order
     (`_mixture_two`), so they stay unsorted and `order` is None.
     """
-    if prior_mean.dim() != 1:
+    if len(prior_mean.shape) != 1:
         raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
     batch = prior_mean.shape[0]
     for name, x in (("prior_var", prior_var), ("reward", reward), ("terminal", terminal)):
-        if x.shape != (batch,):
+        if tuple(x.shape) != (batch,):
             raise ValueError(f"{name}: expected shape [{batch}], got {tuple(x.shape)}")
-    if next_means.dim() != 2 or next_means.shape[0] != batch or next_means.shape[1] < 1:
+    if len(next_means.shape) != 2 or next_means.shape[0] != batch or next_means.shape[1] < 1:
         raise ValueError(f"next_means: expected shape [{batch}, A], got {tuple(next_means.shape)}")
     if next_vars.shape != next_means.shape:
         raise ValueError(
             f"next_vars: expected shape {tuple(next_means.shape)}, got {tuple(next_vars.shape)}"
         )
-    if terminal.dtype != torch.bool:
-        raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
+    if isinstance(terminal, torch.Tensor):
+        if terminal.dtype != torch.bool:
+            raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
+        terminal = terminal.detach().cpu().numpy()
     if not var_floor > 0:
         raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
     g = _per_row(gamma, batch, "gamma")
     noise = _per_row(noise_var, batch, "noise_var")
     noise = np.maximum(noise, 0.0) if isinstance(noise, np.ndarray) else max(noise, 0.0)
     mu = _array(prior_mean)
-    s = np.maximum(_variance(prior_var, rho), var_floor)
+    s = np.maximum(_array(prior_var), var_floor)
     r = _array(reward)
     t = r[:, None] + g * _array(next_means)
-    nv = _variance(next_vars, rho)
+    nv = _array(next_vars)
     order = None
     if sort and t.shape[1] != 2:
         order = np.argsort(-t, axis=1, kind="stable")
@@ -204,8 +203,7 @@ def _prepare(
     mubar = varbar * (mu_col / s_col + t / vw)
     logc = -0.5 * (_LOG_2PI + np.log(joint)) - 0.5 * np.square(t - mu_col) / joint
     obs_var = terminal_var + (noise[:, 0] if isinstance(noise, np.ndarray) else noise)
-    terminal_rows = terminal.detach().cpu().numpy()
-    return _Prepared(mu, s, r, obs_var, terminal_rows, t, v, varbar, mubar, logc, order)
+    return _Prepared(mu, s, r, obs_var, terminal, t, v, varbar, mubar, logc, order)
 
 
 def _finish(
@@ -420,10 +418,8 @@ def adfq_update(
 
 
 def adfq_rho_update(
-    prior_mean: torch.Tensor,
-    prior_rho: torch.Tensor,
-    next_means: torch.Tensor,
-    next_rho: torch.Tensor,
+    prior: torch.Tensor,
+    next_beliefs: torch.Tensor,
     reward: torch.Tensor,
     gamma: float | torch.Tensor,
     terminal: torch.Tensor,
@@ -432,25 +428,34 @@ def adfq_rho_update(
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
 ) -> torch.Tensor:
-    """`adfq_update` for beliefs held as (mu, rho = -log sigma), the deep network's outputs
+    """`adfq_update` on beliefs as the deep network holds them, (mu, rho = -log sigma)
     (thesis 5.3), with every target of the deep ADFQ loss out of one call.
 
-    Args: as `adfq_update`, with `prior_rho` [B] and `next_rho` [B, A] in place of the
-        variances (which are exp(-2 rho), then floored at `var_floor`).
+    Args:
+        prior: [B, 2] (mu, rho) of Q(s, a).
+        next_beliefs: [B, 2A] (mu | rho) of Q(s', b), the packed layout of `QBeliefNet`.
+        reward, gamma, terminal, noise_var, terminal_var, var_floor: as `adfq_update`; the
+            variances exp(-2 rho) are floored at `var_floor`.
 
     Returns:
-        [B, 3] in the dtype and on the device of `prior_mean`: the posterior's mean, its
+        [B, 3] in the dtype and on the device of `prior`: the posterior's mean, its
         rho = -log sigma and its sigma, computed in float64 before the one cast.
 
     Raises:
         ValueError: on a shape or dtype mismatch.
     """
+    if len(prior.shape) != 2 or prior.shape[1] != 2:
+        raise ValueError(f"prior: expected shape [B, 2], got {tuple(prior.shape)}")
+    if len(next_beliefs.shape) != 2 or next_beliefs.shape[1] < 2 or next_beliefs.shape[1] % 2:
+        raise ValueError(f"next_beliefs: expected shape [B, 2A], got {tuple(next_beliefs.shape)}")
+    p, nb = _array(prior), _array(next_beliefs)
+    a = nb.shape[1] // 2
     q = _prepare(
-        prior_mean, prior_rho, next_means, next_rho, reward, gamma, terminal, noise_var,
-        var_floor, terminal_var, sort=True, rho=True,
+        p[:, 0], np.exp(-2.0 * p[:, 1]), nb[:, :a], np.exp(-2.0 * nb[:, a:]), reward, gamma,
+        terminal, noise_var, var_floor, terminal_var, sort=True,
     )  # fmt: skip
     mean, var = _finish(q, *_moments(*_mixture(q)), var_floor)
-    return _tensor(np.stack((mean, -0.5 * np.log(var), np.sqrt(var)), axis=1), prior_mean)
+    return _tensor(np.stack((mean, -0.5 * np.log(var), np.sqrt(var)), axis=1), prior)
 
 
 def fast_adfq_update(

@@ -6,10 +6,13 @@
 giving the desired mean mu^ADFQ and standard deviation sigma^ADFQ; the online network is
 fitted with a Huber loss on the mean plus a Huber loss on rho = -log sigma (what the published
 experiments used) or, optionally, on sigma itself (as the text of 5.3 writes it). Only
-``terminated`` ends the bootstrap: a time-limit truncation is not terminal. Per-sample priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ|
-feed prioritised replay. DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss``
-(``LeanDQNLoss``: the same loss, computed without its per-call TensorDict bookkeeping). Both
-call the target network through a copy bound to the target parameters (``_TargetNet``).
+``terminated`` ends the bootstrap: a time-limit truncation is not terminal. Per-sample
+priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ| feed prioritised replay. The side
+without gradients (targets, priorities, metric means) is computed in numpy on the host, as the
+update itself is: small arrays, where torch's per-operation overhead is most of the cost.
+DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss`` (``LeanDQNLoss``: the same
+loss, computed without its per-call TensorDict bookkeeping). Both call the target network
+through a copy bound to the target parameters (``_TargetNet``).
 
 Batch layout (``transition_tensordict`` builds it from the flat replay batch): ``observation``
 [B, *obs], ``action`` [B] int64, ``priority_weight`` [B] (optional importance weights), and under
@@ -24,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -210,13 +214,10 @@ class ADFQLoss(LossModule):
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
             target = self._target.packed(torch.cat([obs, next_obs], dim=0))
-            prior = target[:batch].gather(1, index)
             # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
             post = adfq_rho_update(
-                prior[:, 0],
-                prior[:, 1],
-                target[batch:, :num_actions],
-                target[batch:, num_actions:],
+                target[:batch].gather(1, index),
+                target[batch:],
                 reward,
                 self.gamma,
                 terminated,
@@ -224,8 +225,8 @@ class ADFQLoss(LossModule):
                 var_floor=self.var_floor,
             )
             wanted = post[:, :2]
-            priority = (pred - wanted).abs().sum(dim=1)
-            post_mean, target_sigma = post[:, 0], post[:, 2]
+            host_pred, host_post = pred.detach().cpu().numpy(), post.cpu().numpy()
+            priority = torch.from_numpy(np.abs(host_pred - host_post[:, :2]).sum(axis=1))
 
         if self.loss_on == "rho":
             fitted = pred
@@ -233,7 +234,7 @@ class ADFQLoss(LossModule):
             fitted = torch.stack((pred[:, 0], torch.exp(-pred[:, 1])), dim=1)
             wanted = post[:, ::2]
         losses = F.huber_loss(fitted, wanted, reduction="none", delta=self.huber_delta)
-        tensordict.set(keys.priority, priority)
+        tensordict.set(keys.priority, priority.to(pred.device))
         weights = self._maybe_get_priority_weight(tensordict)
         if weights is None and self.reduction == "mean":
             loss_mean, loss_std = losses.mean(dim=0).unbind()
@@ -242,12 +243,17 @@ class ADFQLoss(LossModule):
                 weights = weights.reshape(batch)
             loss_mean = self._reduce_loss(losses[:, 0], weights=weights)
             loss_std = self._reduce_loss(losses[:, 1], weights=weights)
-        with torch.no_grad():
-            # The four metric means in one reduction.
-            means = torch.stack((pred[:, 0], torch.exp(-pred[:, 1]), post_mean, target_sigma)).mean(
-                dim=1
-            )
-        q_mean, sigma_mean, target_mean, target_sigma_mean = means.unbind()
+        means = np.array(
+            (
+                host_pred[:, 0].mean(),
+                np.exp(-host_pred[:, 1]).mean(),
+                host_post[:, 0].mean(),
+                host_post[:, 2].mean(),
+            ),
+            dtype=host_pred.dtype,
+        )
+        metrics = torch.from_numpy(means).to(pred.device)
+        q_mean, sigma_mean, target_mean, target_sigma_mean = metrics.unbind()
         return TensorDict(
             {
                 "loss_mean": loss_mean,

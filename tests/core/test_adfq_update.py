@@ -440,34 +440,38 @@ def test_two_action_closed_form_is_bit_identical_to_the_interval_search():
 @pytest.mark.parametrize("num_actions", [2, 7])
 @pytest.mark.parametrize("dtype", [torch.float32, F64])
 def test_rho_update_is_the_update_on_exp_minus_two_rho(num_actions, dtype):
-    """`adfq_rho_update` on (mu, rho) gives `adfq_update`'s posterior on exp(-2 rho), as
-    (mean, -log sigma, sigma) in one [B, 3] tensor of the input's dtype."""
+    """`adfq_rho_update` on packed (mu, rho) beliefs gives `adfq_update`'s posterior on the
+    variances exp(-2 rho), as (mean, -log sigma, sigma) in one [B, 3] tensor of the input's
+    dtype."""
     from adfq.core import adfq_rho_update
 
     g = torch.Generator().manual_seed(13)
     batch = 64
-    prior_rho = torch.rand(batch, dtype=F64, generator=g) * 14 - 2  # variances 1e-12 .. 1e2
-    next_rho = torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 2
-    args = (
-        torch.randn(batch, dtype=F64, generator=g) * 10,
-        torch.randn(batch, num_actions, dtype=F64, generator=g) * 10,
-        torch.randn(batch, dtype=F64, generator=g),
-        0.99,
-        torch.rand(batch, generator=g) < 0.2,
-        1e-3,
-    )
-    mu, next_mu, reward, gamma, terminal, noise = args
-    post = adfq_rho_update(
-        mu.to(dtype), prior_rho.to(dtype), next_mu.to(dtype), next_rho.to(dtype),
-        reward.to(dtype), gamma, terminal, noise,
-    )  # fmt: skip
-    as_vars = (mu, torch.exp(-2 * prior_rho.to(dtype).double()), next_mu)
+    prior = torch.stack(
+        (
+            torch.randn(batch, dtype=F64, generator=g) * 10,
+            torch.rand(batch, dtype=F64, generator=g) * 14 - 2,  # variances 1e-12 .. 1e2
+        ),
+        dim=1,
+    ).to(dtype)
+    next_beliefs = torch.cat(
+        (
+            torch.randn(batch, num_actions, dtype=F64, generator=g) * 10,
+            torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 2,
+        ),
+        dim=1,
+    ).to(dtype)
+    reward = torch.randn(batch, dtype=F64, generator=g).to(dtype)
+    terminal = torch.rand(batch, generator=g) < 0.2
+    post = adfq_rho_update(prior, next_beliefs, reward, 0.99, terminal, 1e-3)
+    p, nb = prior.double(), next_beliefs.double()
     mean, var = adfq_update(
-        as_vars[0].to(dtype).double(), as_vars[1], as_vars[2].to(dtype).double(),
-        torch.exp(-2 * next_rho.to(dtype).double()), reward.to(dtype).double(), gamma,
-        terminal, noise,
+        p[:, 0], torch.exp(-2 * p[:, 1]), nb[:, :num_actions], torch.exp(-2 * nb[:, num_actions:]),
+        reward.double(), 0.99, terminal, 1e-3,
     )  # fmt: skip
     assert post.shape == (batch, 3) and post.dtype == dtype
     assert torch.isfinite(post).all() and (post[:, 2] > 0).all()
     want = torch.stack((mean, -0.5 * torch.log(var), torch.sqrt(var)), dim=1).to(dtype)
     torch.testing.assert_close(post, want, rtol=1e-12 if dtype == F64 else 1e-6, atol=0)
+    with pytest.raises(ValueError, match="next_beliefs"):
+        adfq_rho_update(prior, next_beliefs[:, :-1], reward, 0.99, terminal)
