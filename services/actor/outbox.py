@@ -4,9 +4,10 @@ An actor may have at most ``max_in_flight`` messages that replay has not acknowl
 ``InsertAck`` says "everything of this incarnation up to seq was taken"). While the outbox is
 full the actor waits, so a replay whose rate limiter holds batches back slows the actors
 instead of dropping their data (Reverb's blocking insert with a bound on in-flight items).
-Acknowledgements also arrive as heartbeats; when none came for ``resend_after_s`` (replay was
-down, or the messages were sent before it subscribed), every unacknowledged message is due
-again and replay drops the ones it already has as duplicates.
+Acknowledgements also arrive as heartbeats; when none released a message or vouched for the
+waiting ones for ``resend_after_s`` (replay was down, or a message was sent before the route to
+it existed and replay's acknowledgements stop short of the gap), every unacknowledged message
+is due again and replay drops the ones it already has as duplicates.
 """
 
 from __future__ import annotations
@@ -58,18 +59,21 @@ class Outbox:
     def acknowledge(self, incarnation: str, seq: int, pending: int, now: float) -> int:
         """Apply an acknowledgement; returns how many messages left the outbox.
 
-        An acknowledgement of another incarnation (a previous life of this actor) is ignored,
-        and does not count as hearing from replay.
+        It counts as hearing from replay (postponing a resend) when it releases a message or
+        when replay holds back at least as many of this actor's messages as wait here; one
+        that does neither means a waiting message did not arrive. An acknowledgement of
+        another incarnation (a previous life of this actor) is ignored.
         """
         if incarnation != self.incarnation:
             return 0
-        self._last_heard = now
         self.replay_pending = pending
         self.acked_seq = max(self.acked_seq, seq)
         released = 0
         while self._unacked and self._unacked[0][0] <= self.acked_seq:
             self._unacked.popleft()
             released += 1
+        if released or pending >= len(self._unacked):
+            self._last_heard = now
         return released
 
     def due_for_resend(self, now: float) -> list[bytes]:

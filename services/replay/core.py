@@ -191,6 +191,20 @@ class ReplayCore:
         track = self._actors.get(str(actor_id))
         return track is not None and track.seen(str(incarnation), seq)
 
+    def acked_through(self, actor_id: str | int, incarnation: str | int, seq: int) -> int:
+        """The highest sequence number of this actor incarnation below which none is missing,
+        given that message `seq` was just taken: what an acknowledgement may promise.
+
+        A message that never arrived (sent before the route to replay existed) leaves a gap;
+        acknowledging past it would let the actor drop it from its outbox unsent, so the ack
+        stops short of it until the actor resends it. For an incarnation that is not the
+        actor's latest, `seq` itself.
+        """
+        track = self._actors.get(str(actor_id))
+        if track is None or track.incarnation != str(incarnation):
+            return seq
+        return min(track.missing) - 1 if track.missing else track.last_seq
+
     def count_duplicate(self, actor_id: str | int) -> None:
         """Count a resent message the caller dropped before `add` (see `already_has`)."""
         track = self._actors.get(str(actor_id))

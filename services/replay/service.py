@@ -208,10 +208,12 @@ class ReplayService:
         return count
 
     def _taken(self, batch: wire.TransitionBatch) -> None:
-        """Note that `batch` left the queue (inserted, duplicate or rejected): ack it."""
+        """Note that `batch` left the queue (inserted, duplicate or rejected): ack it, or as
+        much of its incarnation as arrived without a gap (`ReplayCore.acked_through`)."""
+        seq = self.core.acked_through(batch.actor_id, batch.incarnation, batch.seq)
         acked = self._acks.get(batch.actor_id)
-        if acked is None or acked[0] != batch.incarnation or batch.seq > acked[1]:
-            self._acks[batch.actor_id] = (batch.incarnation, batch.seq)
+        if acked is None or acked[0] != batch.incarnation or seq > acked[1]:
+            self._acks[batch.actor_id] = (batch.incarnation, seq)
         self._ack_due.add(batch.actor_id)
 
     def _send_acks(self) -> None:

@@ -294,3 +294,16 @@ def test_evaluator_runs_the_chapter7_protocol_on_tracking_envs():
     off = load_config(None, ["evaluator.episodes=1", "evaluator.protocol_episodes=0"], base="attn")
     result = EvaluatorCore(off).evaluate(learner.state_dict(), learner.version)
     assert "insight_J_bar" not in result and result["headline"] == "return_mean"
+
+
+def test_acks_stop_short_of_a_missing_message_until_it_arrives():
+    """Replay may only promise what it has: after seq 1 without seq 0, nothing; once 0 comes
+    (resent), everything through 2."""
+    replay = ReplayCore(ReplayConfig(capacity=100, min_size=1))
+    assert replay.add(_transitions(2), "a", 9, 1)
+    assert replay.acked_through("a", 9, 1) == -1
+    assert replay.add(_transitions(2), "a", 9, 2)
+    assert replay.acked_through("a", 9, 2) == -1
+    assert replay.add(_transitions(2), "a", 9, 0)
+    assert replay.acked_through("a", 9, 0) == 2
+    assert replay.acked_through("a", "old", 5) == 5  # another incarnation: its own seq

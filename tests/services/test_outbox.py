@@ -48,3 +48,15 @@ def test_sequence_numbers_must_increase_and_bounds_are_checked():
         box.sent(3, b"b", now=0.1)
     with pytest.raises(ValueError, match="max_in_flight"):
         Outbox("1", max_in_flight=0, resend_after_s=1.0)
+
+
+def test_an_ack_that_stops_short_of_a_lost_message_does_not_postpone_its_resend():
+    """Message 0 never reached replay: its acks stay at -1 with nothing held, which is not
+    hearing that the waiting messages are safe, so both are resent after the silence."""
+    box = Outbox("1", max_in_flight=2, resend_after_s=2.0)
+    box.sent(0, b"a", now=0.0)
+    box.sent(1, b"b", now=0.1)
+    for t in (0.5, 1.0, 1.5, 1.9):
+        assert box.acknowledge("1", -1, pending=0, now=t) == 0
+    assert box.due_for_resend(now=2.05) == [b"a", b"b"]
+    assert box.acknowledge("1", 1, pending=0, now=2.2) == 2 and len(box) == 0
