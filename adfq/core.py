@@ -93,11 +93,11 @@ _F64 = np.float64
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-Values = torch.Tensor | np.ndarray
+_Values = torch.Tensor | np.ndarray
 """What `_prepare` reads: the public functions' tensors, or arrays they derived from them."""
 
 
-def _array(x: Values) -> np.ndarray:
+def _array(x: _Values) -> np.ndarray:
     """`x` as a float64 numpy array on the CPU (shares memory when it already is one)."""
     if isinstance(x, np.ndarray):
         return np.asarray(x, dtype=_F64)
@@ -145,13 +145,13 @@ class _Prepared(NamedTuple):
 
 
 def _prepare(
-    prior_mean: Values,
-    prior_var: Values,
-    next_means: Values,
-    next_vars: Values,
-    reward: Values,
+    prior_mean: _Values,
+    prior_var: _Values,
+    next_means: _Values,
+    next_vars: _Values,
+    reward: _Values,
     gamma: float | torch.Tensor,
-    terminal: Values,
+    terminal: _Values,
     noise_var: float | torch.Tensor,
     var_floor: float,
     terminal_var: float,
