@@ -360,7 +360,7 @@ def adfq_mixture(
     (mu_star [B, A], var_star [B, A], weight [B, A]) indexed by next action b,
     with weights summing to one over b (w*_b of Eq 4.20), on `prior_mean`'s device.
     """
-    terminal = torch.zeros(prior_mean.shape, dtype=torch.bool)
+    terminal = np.zeros(prior_mean.shape, dtype=bool)
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor, TERMINAL_VAR, sort=True,

@@ -284,7 +284,7 @@ def test_weights_broadcaster_sends_the_newest_and_flushes_on_close(tmp_path):
     """Versions submitted faster than they are sent are replaced by newer ones, never sent
     out of order; the last one submitted is sent and served to late joiners before close
     returns."""
-    from adfq.transport import WEIGHTS, subscribe
+    from adfq.transport import WEIGHTS, subscribe, wait_for_subscribers
     from services.learner.service import WeightsBroadcaster
 
     cfg = _cfg(tmp_path)
@@ -294,7 +294,7 @@ def test_weights_broadcaster_sends_the_newest_and_flushes_on_close(tmp_path):
     try:
         inbox = subscribe(listener, shell.keys.weights, capacity=256)
         publisher = declare_publisher(shell.session, shell.keys.weights, WEIGHTS)
-        time.sleep(0.5)  # the subscription reaches the publisher
+        assert wait_for_subscribers(publisher, 10.0)
         broadcaster = WeightsBroadcaster(shell, publisher)
         state = {"w": torch.randn(256, 256)}
         for version in range(1, 41):
