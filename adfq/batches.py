@@ -1,6 +1,7 @@
 """Transition batches in the one layout the wire, the replay and the loss share.
 
-`transition_rows` builds the TensorDict `[N]` an actor sends (`adfq.wire.TRANSITION_COLUMNS`,
+`transition_rows` builds the TensorDict `[N]` an actor sends
+(`services.plumbing.wire.TRANSITION_COLUMNS`,
 TorchRL's keys) from per-transition arrays, so no caller spells the nested keys out by hand.
 """
 
@@ -21,7 +22,8 @@ def transition_rows(
     truncated: Any,
     weights_version: Any,
 ) -> TensorDict:
-    """A TensorDict `[N]` in the `adfq.wire.TRANSITION_COLUMNS` layout from per-transition tensors.
+    """A TensorDict `[N]` in the `services.plumbing.wire.TRANSITION_COLUMNS` layout from
+    per-transition tensors.
 
     Arguments are torch tensors or numpy arrays (`[N]` or `[N, 1]` for the reward and flags),
     `weights_version` an int or `[N]`; `done` is `terminated | truncated`. Dtypes are kept, so

@@ -334,7 +334,7 @@ class TransportConfig(_Model):
     access_control: bool = Field(
         default=True,
         description="with TLS or auth on: Zenoh access-control rules per identity (only the "
-        "learner publishes weights, only actors transitions, ...); see adfq.access",
+        "learner publishes weights, only actors transitions, ...); see services.plumbing.access",
     )
 
 

@@ -327,7 +327,8 @@ def transition_tensordict(batch: dict[str, torch.Tensor] | TensorDictBase) -> Te
     """The TorchRL loss layout of a flat replay batch.
 
     A TensorDict is already in that layout (the project's one batch type,
-    ``adfq.wire.TRANSITION_COLUMNS``, as the actor makes it and the replay samples it) and is
+    ``services.plumbing.wire.TRANSITION_COLUMNS``, as the actor makes it and the replay samples it)
+    and is
     returned as it is.
 
     Args:

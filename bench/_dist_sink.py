@@ -21,11 +21,11 @@ import time
 
 import torch
 
-from adfq import wire
 from adfq.config import load_config
 from adfq.nets import build_network
-from adfq.transport import Keys, open_session, subscribe
 from services.learner.service import env_spaces
+from services.plumbing import wire
+from services.plumbing.transport import Keys, open_session, subscribe
 
 
 def main() -> None:

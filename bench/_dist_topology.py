@@ -26,9 +26,9 @@ from typing import Any
 
 import zenoh
 
-from adfq import wire
 from adfq.config import RunConfig, dump_toml
-from adfq.transport import Keys, subscribe
+from services.plumbing import wire
+from services.plumbing.transport import Keys, subscribe
 
 REPO = Path(__file__).resolve().parents[1]
 """The repository root: services run from here."""

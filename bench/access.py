@@ -16,9 +16,9 @@ import threading
 import time
 from pathlib import Path
 
-from adfq.certs import default_identities, make_secrets
 from adfq.config import load_config
-from adfq.transport import (
+from services.plumbing.certs import default_identities, make_secrets
+from services.plumbing.transport import (
     TRANSITIONS,
     Keys,
     declare_publisher,
@@ -27,14 +27,14 @@ from adfq.transport import (
     subscribe,
     wait_for_subscribers,
 )
-from services.access_cli import Router, secrets_overrides
+from services.runners.access_cli import Router, secrets_overrides
 
 RUN = "bench"
 
 
 def one_mode(overrides: list[str], messages: int, size: int, count: bool = True) -> float:
     """Messages/s received through a router configured by `overrides`."""
-    from adfq.access import session_security
+    from services.plumbing.access import session_security
 
     cfg = load_config(None, [f"name={RUN}", *overrides])
     tls = cfg.transport.tls.enabled

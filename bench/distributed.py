@@ -7,7 +7,8 @@ that this process opens on a fresh loopback endpoint, as `adfq-train launch` doe
 
 A. learner-bound system (CartPole preset: one update per env step, samples per insert 32):
    env steps/s into replay with replay + learner + one actor vs the inline trainer
-   (`services.inline.train`, after its warm-up; measured before and after the system, averaged)
+   (`services.runners.inline.train`, after its warm-up; measured before and after the system,
+   averaged)
    on the same config (goal >= 0.95);
 B. actor-bound system (CartPole, `learner.train_freq=16`: one update per 16 env steps): the actor
    service's env steps/s with one actor vs `ActorCore.step` in-process (goal >= 0.85), and env
@@ -64,12 +65,15 @@ from rich.progress import Progress
 from rich.table import Table
 from tensordict import TensorDict
 
-from adfq import wire
 from adfq.batches import transition_rows
 from adfq.config import RunConfig, dump_toml, load_config
 from adfq.nets import build_network
-from adfq.recording import read_messages, recording_files
-from adfq.transport import (
+from services.actor.core import ActorCore
+from services.learner.core import LearnerCore
+from services.learner.service import env_spaces
+from services.plumbing import wire
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.transport import (
     TRANSITIONS,
     WEIGHTS,
     Keys,
@@ -78,9 +82,6 @@ from adfq.transport import (
     open_session,
     wait_for_subscribers,
 )
-from services.actor.core import ActorCore
-from services.learner.core import LearnerCore
-from services.learner.service import env_spaces
 from services.replay.core import ReplayCore
 
 BATCH = 50
@@ -218,10 +219,11 @@ def actor_core_rate(cfg: RunConfig, actor_id: int, seconds: float) -> Rate:
 def inline_rate(cfg: RunConfig, steps: int) -> Rate:
     """Env steps/s of the inline trainer over `steps` env steps after its warm-up.
 
-    Two runs of `services.inline.train`, to `learning_starts` and to `learning_starts + steps`
+    Two runs of `services.runners.inline.train`, to `learning_starts` and to `learning_starts +
+    steps`
     env steps; the difference of their times is the learning part alone.
     """
-    from services.inline import train
+    from services.runners.inline import train
 
     def timed(total: int) -> tuple[float, float]:
         run_cfg = cfg.model_copy(
@@ -699,7 +701,7 @@ def print_targets(bench: Bench) -> None:
         "for the system rows; the in-process loop's thread), what the ratio would be with a "
         "core each; other core busy: the same, against the in-process loop measured while a "
         "matmul loop keeps the second core busy, as the services keep it. Inline: "
-        "services.inline.train after its warm-up, evaluations off."
+        "services.runners.inline.train after its warm-up, evaluations off."
     )
     bench.console.print(t)
 

@@ -26,9 +26,9 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
-from adfq import wire
 from adfq.config import load_config
 from services.actor.core import ActorCore
+from services.plumbing import wire
 from services.replay.core import ReplayCore
 from services.replay.log import ReplayLog
 

@@ -26,7 +26,7 @@ from rich.table import Table
 
 from adfq.config import RunConfig, load_config
 from services.actor.core import make_env_factory
-from services.inline import train
+from services.runners.inline import train
 
 ENV_ID = "adfq/CartPole-v0"
 LEARNING_STARTS = 1000

@@ -35,11 +35,11 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from adfq import wire
-from adfq.recording import read_messages, recording_files
-from adfq.rundir import RunDir
-from adfq.stats import ActorStats, LearnerStats, ReplayStats, parse_stats
-from adfq.transport import Keys, open_session, subscribe
+from services.plumbing import wire
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.rundir import RunDir
+from services.plumbing.stats import ActorStats, LearnerStats, ReplayStats, parse_stats
+from services.plumbing.transport import Keys, open_session, subscribe
 
 console = Console()
 EXTRA_RSS_MB = 40.0

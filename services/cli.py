@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from services.access_cli import (
+from services.runners.access_cli import (
     SecretsOpt,
     certs_app,
     check_service_credentials,
@@ -32,15 +32,15 @@ config_app = typer.Typer(help="Show and check run configurations.")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(record_app, name="record")
 app.add_typer(config_app, name="config")
-app.add_typer(importlib.import_module("services.standup_commands").standup_app, name="standup")
+app.add_typer(importlib.import_module("reproduce.standup_commands").standup_app, name="standup")
 app.add_typer(certs_app, name="certs")
 
 _REPRODUCE_COMMANDS: dict[str, str] = {
-    "tabular": "services.reproduce.tabular",
-    "cartpole": "services.reproduce.cartpole",
-    "atari": "services.reproduce.atari",
-    "tracking": "services.reproduce.tracking",
-    "standup": "services.reproduce.standup",
+    "tabular": "reproduce.tabular",
+    "cartpole": "reproduce.cartpole",
+    "atari": "reproduce.atari",
+    "tracking": "reproduce.tracking",
+    "standup": "reproduce.standup",
 }
 DEFAULT_PRESET = "attn"
 """The main job: Deep ADFQ with Thompson sampling on ATTN-v0, chapter-7 configuration."""
@@ -55,9 +55,9 @@ def _register_reproduce() -> None:
 
 _register_reproduce()
 for _name, _module in (
-    ("dashboard", "services.dashboard.command"),
-    ("watch", "services.watch"),
-    ("plot", "services.plot"),
+    ("dashboard", "services.watchers.dashboard.command"),
+    ("watch", "services.watchers.watch"),
+    ("plot", "services.watchers.plot"),
 ):
     app.command(_name)(importlib.import_module(_module).command)
 
@@ -72,7 +72,7 @@ def _load(
     from pydantic import ValidationError
 
     from adfq.config import format_validation_error, load_config
-    from adfq.rundir import RunDir
+    from services.plumbing.rundir import RunDir
 
     saved = RunDir(run_dir).config if run_dir is not None else None
     resumed = saved is not None and saved.exists()
@@ -116,8 +116,8 @@ def _run_service(
     """Validate (and on first use save) the run config, then run one service until SIGTERM."""
     import importlib
 
-    from adfq.rundir import RunDir
-    from services.runtime import Endpoints
+    from services.plumbing.rundir import RunDir
+    from services.plumbing.runtime import Endpoints
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)], run_dir)
     connect, listen, mode = endpoints
@@ -192,7 +192,7 @@ def launch(
     """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
     import time
 
-    from adfq.rundir import RunDir
+    from services.plumbing.rundir import RunDir
 
     overrides = [*_launch_overrides(overrides, env, steps), *secrets_overrides(secrets)]
     if resume:
@@ -209,13 +209,13 @@ def launch(
             typer.echo(f"--run-dir: {run_dir} holds a run already; add --resume", err=True)
             raise typer.Exit(2)
         if secure and secrets is None:
-            from services.access_cli import make_run_secrets
+            from services.runners.access_cli import make_run_secrets
 
             folder = make_run_secrets(run_dir, cfg.actor.num_actors)
             cfg = _load(config, [*overrides, *secrets_overrides(folder)], preset=preset)
-    from services.access_cli import credential_problems
-    from services.launch import launch as run_launch
-    from services.preflight import problems
+    from services.runners.access_cli import credential_problems
+    from services.runners.launch import launch as run_launch
+    from services.runners.preflight import problems
 
     found = problems(cfg, run_dir) + credential_problems(cfg)
     if found:
@@ -276,7 +276,7 @@ _add_service_command(
 )
 _add_service_command("learner", "Run the learner: sample, update, publish weights, checkpoint.")
 _add_service_command("evaluator", "Run the evaluator: evaluation episodes on the latest weights.")
-app.command("evaluate")(importlib.import_module("services.evaluate").command)
+app.command("evaluate")(importlib.import_module("services.runners.evaluate").command)
 
 
 @app.command()
@@ -302,7 +302,7 @@ def router(
     import signal
     import threading
 
-    from services.access_cli import serve_router
+    from services.runners.access_cli import serve_router
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)])
     stop = threading.Event()
@@ -334,8 +334,8 @@ def status(
     """List the services alive in a run, with their latest stats."""
     import json
 
-    from adfq.rundir import RunDir
-    from services.status import show_status
+    from services.plumbing.rundir import RunDir
+    from services.watchers.status import show_status
 
     if run_dir is not None:
         try:
@@ -348,7 +348,7 @@ def status(
     if not connect or not run:
         typer.echo("status: give --connect and --run, or --run-dir of a launch", err=True)
         raise typer.Exit(2)
-    from services.access_cli import monitor_security
+    from services.runners.access_cli import monitor_security
 
     security = monitor_security(secrets, run_dir)
     raise typer.Exit(show_status(list(connect), run, wait, as_json=as_json, security=security))
@@ -380,7 +380,7 @@ def config_show(
 @record_app.command("inspect")
 def record_inspect(path: Annotated[Path, typer.Argument(help="an MCAP file")]) -> None:
     """Summarise an MCAP recording (also one whose writer was killed)."""
-    from adfq.recording import inspect_command
+    from services.plumbing.recording import inspect_command
 
     inspect_command(path)
 
@@ -418,8 +418,8 @@ def _saved_policy(run_dir: Path):
     from safetensors.torch import load_file
 
     import envs  # noqa: F401
-    from adfq.rundir import RunDir
-    from services.reproduce.tracking import NetworkPolicy
+    from reproduce.tracking import NetworkPolicy
+    from services.plumbing.rundir import RunDir
 
     cfg = _load(None, None, run_dir)
     if not cfg.env.id.startswith(("adfq/ATTN", "adfq/TargetTracking")):

@@ -16,12 +16,12 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
-from adfq import access, transport, wire
-from adfq.access import DenialLog, acl_rules, session_security
-from adfq.certs import make_secrets
 from adfq.config import load_config
-from adfq.transport import Keys, Security
-from services.access_cli import secrets_overrides
+from services.plumbing import access, transport, wire
+from services.plumbing.access import DenialLog, acl_rules, session_security
+from services.plumbing.certs import make_secrets
+from services.plumbing.transport import Keys, Security
+from services.runners.access_cli import secrets_overrides
 
 RUN = "acl"
 KEYS = Keys(RUN)
@@ -287,8 +287,8 @@ def test_service_commands_refuse_to_listen_in_a_secured_run(secrets, tmp_path):
 
 
 def test_launch_wiring_of_a_secured_run(secrets, tmp_path):
-    from services.access_cli import credential_problems
-    from services.launch import service_argv
+    from services.runners.access_cli import credential_problems
+    from services.runners.launch import service_argv
 
     argv = service_argv("actor", "1", tmp_path, "tls/127.0.0.1:7447", secured=True)
     assert argv[argv.index("--mode") + 1] == "client" and "--listen" not in argv

@@ -8,7 +8,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from adfq.atomic import load_latest, previous_path, write_durably
+from services.plumbing.atomic import load_latest, previous_path, write_durably
 
 
 def _save(value: float):

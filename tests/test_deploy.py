@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from adfq.transport import free_port
+from services.plumbing.transport import free_port
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 ROOT = DEPLOY.parent

@@ -1,4 +1,5 @@
-"""Tests for adfq/recording.py on real MCAP files (and one real writer process killed hard)."""
+"""Tests for services/plumbing/recording.py on real MCAP files (and one real writer process killed
+hard)."""
 
 from __future__ import annotations
 
@@ -14,9 +15,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from adfq import recording, wire
 from adfq.batches import transition_rows
-from adfq.recording import Recorder
+from services.plumbing import recording, wire
+from services.plumbing.recording import Recorder
 
 RUN = "rec-run"
 REPO = Path(__file__).resolve().parents[1]
@@ -167,7 +168,7 @@ def test_bad_input_is_refused(tmp_path: Path) -> None:
 WRITER = textwrap.dedent(
     """
     import sys
-    from adfq.recording import Recorder
+    from services.plumbing.recording import Recorder
     rec = Recorder(sys.argv[1], "rec-run", prefix="victim", chunk_size=2000, flush_seconds=None)
     i = 0
     while True:

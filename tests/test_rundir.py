@@ -8,7 +8,7 @@ import stat
 import pytest
 
 from adfq.config import dump_toml, load_config
-from adfq.rundir import ConfigMismatch, RunDir
+from services.plumbing.rundir import ConfigMismatch, RunDir
 
 
 def _mode(path) -> int:

@@ -1,4 +1,5 @@
-"""Tests for adfq/transport.py with real Zenoh sessions on loopback and real subprocesses.
+"""Tests for services/plumbing/transport.py with real Zenoh sessions on loopback and real
+subprocesses.
 
 Every session uses explicit tcp/127.0.0.1 endpoints with multicast scouting off, and every
 wait has a deadline, so a broken transport fails a test instead of hanging it.
@@ -20,9 +21,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from adfq import transport, wire
 from adfq.batches import transition_rows
-from adfq.transport import Keys
+from services.plumbing import transport, wire
+from services.plumbing.transport import Keys
 
 RUN = "transport-test"
 KEYS = Keys(RUN)
@@ -309,7 +310,7 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from adfq import transport, wire
+    from services.plumbing import transport, wire
     from adfq.batches import transition_rows
     endpoint, run = sys.argv[1], sys.argv[2]
     keys = transport.Keys(run)

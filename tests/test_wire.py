@@ -1,4 +1,5 @@
-"""Tests for adfq/wire.py: round trips of every message kind, and rejection of bad bytes.
+"""Tests for services/plumbing/wire.py: round trips of every message kind, and rejection of bad
+bytes.
 
 Rejections are tested on bytes crafted with safetensors directly (a foreign or buggy writer),
 because `encode` itself refuses to produce them.
@@ -20,8 +21,8 @@ from safetensors.numpy import save as save_numpy
 from safetensors.torch import save as save_torch
 from tensordict import TensorDict
 
-from adfq import wire
-from adfq.wire import (
+from services.plumbing import wire
+from services.plumbing.wire import (
     InsertAck,
     NotReady,
     PriorityUpdate,

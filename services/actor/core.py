@@ -9,7 +9,8 @@ behaviour policy is Thompson sampling or epsilon-greedy (annealed on the run's g
 ``local env steps x num_actors``, or a fixed Ape-X epsilon per actor).
 
 Transitions are TensorDicts [N] (N = envs x steps) in the one layout the replay stores and the
-loss reads (``adfq.wire.TRANSITION_COLUMNS``): ``observation`` (float32, or uint8 for images),
+loss reads (``services.plumbing.wire.TRANSITION_COLUMNS``): ``observation`` (float32, or uint8 for
+images),
 ``action`` int64, ``next`` with ``observation`` (the true next observation, also at an episode
 end), ``reward`` [N, 1] float32, ``done`` / ``terminated`` / ``truncated`` [N, 1] bool, and
 ``weights_version`` int64 (the version that chose the action; -1 before any weights arrived).
@@ -28,12 +29,12 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from adfq import wire
 from adfq.batches import transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.nets import build_network
 from adfq.policies import LinearSchedule, Policy, apex_epsilon
 from envs import env_factory
+from services.plumbing import wire
 
 __all__ = ["ActorCore", "make_env_factory"]
 

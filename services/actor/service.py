@@ -9,7 +9,8 @@ control. Flow control: at most `actor.max_in_flight` of them may wait for replay
 acknowledgement on `replay/acks/<actor>` (`services.actor.outbox`); at the limit the actor
 stops stepping until replay takes one, so the replay's rate limiter paces the actors and
 nothing is dropped. Unacknowledged batches are resent after `actor.resend_after_s` of
-silence. A weights version above the learner's reservation (`adfq.versions`) is refused and
+silence. A weights version above the learner's reservation (`services.plumbing.versions`) is
+refused and
 counted (`future_versions_refused`): no learner of this run published it. Episode returns go
 to the actor's stats and its MCAP recording. Crash-only: killing
 it loses at most the transitions not yet acknowledged, which replay sees as a sequence gap.
@@ -20,13 +21,20 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from adfq import wire
-from adfq.stats import ActorStats
-from adfq.transport import TRANSITIONS, WEIGHTS, QueryError, declare_publisher, get_one, subscribe
-from adfq.versions import VersionCeiling
 from services.actor.core import ActorCore
 from services.actor.outbox import Outbox
-from services.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing import wire
+from services.plumbing.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing.stats import ActorStats
+from services.plumbing.transport import (
+    TRANSITIONS,
+    WEIGHTS,
+    QueryError,
+    declare_publisher,
+    get_one,
+    subscribe,
+)
+from services.plumbing.versions import VersionCeiling
 
 POLL_EVERY_S = 0.001
 """Between env steps, new weights and acknowledgements are looked for at most this often."""

@@ -3,7 +3,8 @@ its metadata) and ``checkpoints/best.json`` (the same scores, readable without t
 
 The best is the evaluation with the highest value of its protocol's headline metric; a tie or
 a missing/non-finite score keeps the earlier one. Both files are written durably
-(``adfq.atomic.write_durably``: fsynced, renamed into place, the previous kept beside them).
+(``services.plumbing.atomic.write_durably``: fsynced, renamed into place, the previous kept beside
+them).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 
 import torch
 
-from adfq.atomic import load_latest, write_durably
+from services.plumbing.atomic import load_latest, write_durably
 
 __all__ = ["BEST_SCHEMA", "BestCheckpoint", "read_best"]
 

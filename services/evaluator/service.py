@@ -14,7 +14,8 @@ Each result goes out on ``metrics/eval`` and into the MCAP recording (``/metrics
 best by the protocol's headline metric is kept as ``checkpoints/best.safetensors`` (+ JSON).
 An evaluation that raises (a broken env, weights that do not fit) is logged, counted
 (``eval_errors``), published as a result with an ``error`` field, and the service goes on.
-Weights whose version is above the learner's reservation (``adfq.versions``) are refused and
+Weights whose version is above the learner's reservation (``services.plumbing.versions``) are
+refused and
 counted (``future_versions_refused``); the due point stays owed for real weights.
 """
 
@@ -26,14 +27,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from adfq import wire
-from adfq.stats import EvaluatorStats, ReplayStats, parse_stats
-from adfq.transport import METRICS, declare_publisher, subscribe
-from adfq.versions import VersionCeiling
 from envs.protocols import EvaluationStopped
 from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvalSchedule, EvaluatorCore
-from services.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing import wire
+from services.plumbing.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing.stats import EvaluatorStats, ReplayStats, parse_stats
+from services.plumbing.transport import METRICS, declare_publisher, subscribe
+from services.plumbing.versions import VersionCeiling
 
 FINAL_MAX_S = 20.0
 """Longest the final evaluation may take (the launcher kills a service 30 s after SIGTERM)."""

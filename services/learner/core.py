@@ -28,10 +28,10 @@ from tensordict import TensorDictBase
 from torch.optim.adam import adam
 from torchrl.objectives import HardUpdate
 
-from adfq.atomic import write_durably
 from adfq.config import RunConfig, derive_seed
 from adfq.losses import build_loss, loss_terms, make_target_updater, transition_tensordict
 from adfq.nets import build_network
+from services.plumbing.atomic import write_durably
 
 __all__ = ["CHECKPOINT_SCHEMA", "LearnerCore"]
 

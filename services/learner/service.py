@@ -33,13 +33,13 @@ import torch
 import zenoh
 from tensordict import TensorDict
 
-from adfq import wire
-from adfq.atomic import load_latest, previous_path
-from adfq.stats import LearnerStats
-from adfq.transport import CONTROL, WEIGHTS, declare_publisher, serve
-from adfq.versions import reserve_versions, reserved_versions
 from services.learner.core import LearnerCore
-from services.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing import wire
+from services.plumbing.atomic import load_latest, previous_path
+from services.plumbing.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing.stats import LearnerStats
+from services.plumbing.transport import CONTROL, WEIGHTS, declare_publisher, serve
+from services.plumbing.versions import reserve_versions, reserved_versions
 
 REPLY_BYTES = 1 << 20
 """Observation bytes a sample reply aims at (`batches_per_reply`)."""

@@ -22,7 +22,8 @@ prioritised replay [111], alpha / beta, importance weights). On top of it:
 Thread-safety: none inside. A service that writes snapshots on another thread must hold its own
 lock around every call into the core and release it before ``write_snapshot``.
 
-A transition batch is a TensorDict [N] in the one layout of ``adfq.wire.TRANSITION_COLUMNS``
+A transition batch is a TensorDict [N] in the one layout of
+``services.plumbing.wire.TRANSITION_COLUMNS``
 (what ``ActorCore`` makes and the loss reads). It is trusted: the actors' batches were checked
 once, when the wire decoded them (shapes, dtypes, finite values, the replay's obs shape), and
 the inline trainer's come straight from its actor. ``sample`` returns the same layout plus
@@ -42,8 +43,8 @@ from safetensors.torch import load_file, save_file
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, ReplayBuffer
 
-from adfq.atomic import write_durably
 from adfq.config import ReplayConfig
+from services.plumbing.atomic import write_durably
 
 __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
 
@@ -341,7 +342,7 @@ class ReplayCore:
     @staticmethod
     def write_snapshot(snap: ReplaySnapshot, path: str | Path) -> Path:
         """Write a snapshot durably (fsynced temp file renamed into place; the previous
-        snapshot is kept beside it, ``adfq.atomic``).
+        snapshot is kept beside it, ``services.plumbing.atomic``).
 
         Returns:
             The final path.

@@ -35,13 +35,13 @@ import numpy as np
 import torch
 import zenoh
 
-from adfq import wire
-from adfq.atomic import load_latest, previous_path
-from adfq.stats import ReplayStats
-from adfq.transport import CONTROL, answer, declare_publisher, queryable, subscribe
+from services.plumbing import wire
+from services.plumbing.atomic import load_latest, previous_path
+from services.plumbing.runtime import Endpoints, ServiceShell, run_service
+from services.plumbing.stats import ReplayStats
+from services.plumbing.transport import CONTROL, answer, declare_publisher, queryable, subscribe
 from services.replay.core import ReplayCore
 from services.replay.log import SAMPLED, ReplayLog, read_segments
-from services.runtime import Endpoints, ServiceShell, run_service
 
 HOLD_FACTOR = 4
 """Per actor, replay holds at most this many times `actor.max_in_flight` batches."""

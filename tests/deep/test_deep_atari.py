@@ -32,7 +32,7 @@ def test_breakout_pipeline():
 
 @pytest.mark.slow
 def test_reproduce_atari_quick(tmp_path):
-    from services.reproduce.atari import run
+    from reproduce.atari import run
 
     out = run(quick=True, run_dir=tmp_path, algos=["adfq-ts", "dqn"], progress=False)
     assert (out / "results.md").exists() and (out / "fig5_5_Breakout.png").exists()

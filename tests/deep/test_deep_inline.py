@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from adfq.config import load_config
+from reproduce.cartpole import run, summarise
 from services.evaluator.core import EvaluatorCore
-from services.inline import train
 from services.learner.core import LearnerCore
-from services.reproduce.cartpole import run, summarise
+from services.runners.inline import train
 
 
 def _cfg(*extra: str):

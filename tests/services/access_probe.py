@@ -15,11 +15,11 @@ from pathlib import Path
 
 import zenoh
 
-from adfq import transport
-from adfq.access import session_security
 from adfq.config import load_config
-from adfq.transport import Keys, Security
-from services.access_cli import secrets_overrides
+from services.plumbing import transport
+from services.plumbing.access import session_security
+from services.plumbing.transport import Keys, Security
+from services.runners.access_cli import secrets_overrides
 
 
 def main(secrets: str, ep: str, run: str) -> None:

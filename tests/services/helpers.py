@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from adfq.recording import read_messages, recording_files
-from adfq.rundir import RunDir
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.rundir import RunDir
 
 FAST = [
     "--set",

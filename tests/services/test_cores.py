@@ -11,12 +11,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from adfq import wire
 from adfq.batches import transition_rows
 from adfq.config import ReplayConfig, load_config
 from services.actor.core import ActorCore
 from services.evaluator.core import EvaluatorCore
 from services.learner.core import LearnerCore
+from services.plumbing import wire
 from services.replay.core import ReplayCore
 
 

@@ -24,9 +24,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from adfq.recording import read_messages, recording_files
-from adfq.transport import free_port
 from services.cli import app
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.transport import free_port
 
 from .helpers import FAST, cli, launch_state, start_launch, wait_for
 

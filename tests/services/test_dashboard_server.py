@@ -6,10 +6,17 @@ import json
 import time
 import urllib.request
 
-from adfq import wire
-from adfq.transport import STATS, Keys, declare_alive, declare_publisher, free_port, open_session
-from services.dashboard.server import Dashboard
-from services.monitor.sources import Target
+from services.plumbing import wire
+from services.plumbing.transport import (
+    STATS,
+    Keys,
+    declare_alive,
+    declare_publisher,
+    free_port,
+    open_session,
+)
+from services.watchers.dashboard.server import Dashboard
+from services.watchers.sources import Target
 
 from .helpers import wait_for
 

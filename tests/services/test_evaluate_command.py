@@ -11,12 +11,12 @@ import pytest
 from typer.testing import CliRunner
 
 from adfq.config import dump_toml, load_config
-from adfq.rundir import RunDir
 from services.cli import app
 from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvaluatorCore
-from services.inline import train
 from services.learner.core import LearnerCore
+from services.plumbing.rundir import RunDir
+from services.runners.inline import train
 
 from .helpers import cli
 

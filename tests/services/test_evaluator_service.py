@@ -13,11 +13,16 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
-from adfq import wire
 from adfq.config import load_config
-from adfq.rundir import RunDir
-from adfq.stats import EvaluatorStats
-from adfq.transport import (
+from services.evaluator import service as service_module
+from services.evaluator.best import BestCheckpoint, read_best
+from services.evaluator.policy import build_eval_network, network_weights
+from services.evaluator.service import EvaluatorService
+from services.plumbing import wire
+from services.plumbing.rundir import RunDir
+from services.plumbing.runtime import Endpoints, ServiceShell
+from services.plumbing.stats import EvaluatorStats
+from services.plumbing.transport import (
     STATS,
     WEIGHTS,
     declare_publisher,
@@ -25,12 +30,7 @@ from adfq.transport import (
     open_session,
     subscribe,
 )
-from services.evaluator import service as service_module
-from services.evaluator.best import BestCheckpoint, read_best
-from services.evaluator.policy import build_eval_network, network_weights
-from services.evaluator.service import EvaluatorService
-from services.inline import train
-from services.runtime import Endpoints, ServiceShell
+from services.runners.inline import train
 
 from .helpers import wait_for
 

@@ -14,9 +14,16 @@ import pytest
 import torch
 import zenoh
 
-from adfq import wire
-from adfq.transport import WEIGHTS, Keys, declare_publisher, get_one, open_session, watch_alive
-from services.status import collect_status
+from services.plumbing import wire
+from services.plumbing.transport import (
+    WEIGHTS,
+    Keys,
+    declare_publisher,
+    get_one,
+    open_session,
+    watch_alive,
+)
+from services.watchers.status import collect_status
 
 from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
 

@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from adfq import wire
-from adfq.recording import read_messages, recording_files
-from adfq.versions import VERSION_BLOCK
-from services.status import collect_status
+from services.plumbing import wire
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.versions import VERSION_BLOCK
+from services.watchers.status import collect_status
 
 from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for
 

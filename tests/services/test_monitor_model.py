@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from services.monitor.model import RunModel, eval_metrics, sparkline
-from services.plot import trailing_mean
+from services.watchers.model import RunModel, eval_metrics, sparkline
+from services.watchers.plot import trailing_mean
 
 S = 10**9
 

@@ -7,8 +7,8 @@ import json
 import pytest
 
 from adfq.config import load_config, preset
-from services.preflight import problems
-from services.reproduce.standup import MANUAL, METHODS, compare, run
+from reproduce.standup import MANUAL, METHODS, compare, run
+from services.runners.preflight import problems
 
 
 @pytest.mark.slow

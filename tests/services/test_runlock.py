@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from services.runlock import GENERATION_ENV, Generation, RunFolderBusy, RunLock
+from services.plumbing.runlock import GENERATION_ENV, Generation, RunFolderBusy, RunLock
 
 from .helpers import cli
 

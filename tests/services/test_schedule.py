@@ -14,10 +14,10 @@ import pytest
 from safetensors.torch import load_file
 
 from adfq.config import RunConfig, load_config
-from adfq.rundir import RunDir
 from envs import env_factory
 from services.evaluator.core import EvaluatorCore
-from services.inline import train
+from services.plumbing.rundir import RunDir
+from services.runners.inline import train
 
 from .helpers import cli, stats_records
 

@@ -9,16 +9,22 @@ import time
 import pytest
 import torch
 
-from adfq import wire
 from adfq.config import load_config
-from adfq.stats import LearnerStats, ReplayStats
-from adfq.transport import CONTROL, declare_publisher, get_one, local_endpoint, open_session
 from services.actor.core import ActorCore
 from services.learner.core import LearnerCore
 from services.learner.service import LearnerService, Prefetcher
+from services.plumbing import wire
+from services.plumbing.runtime import Endpoints, ServiceShell
+from services.plumbing.stats import LearnerStats, ReplayStats
+from services.plumbing.transport import (
+    CONTROL,
+    declare_publisher,
+    get_one,
+    local_endpoint,
+    open_session,
+)
 from services.replay.core import ReplayCore
 from services.replay.service import ReplayService
-from services.runtime import Endpoints, ServiceShell
 
 from .helpers import cli, stats_records
 
@@ -234,7 +240,7 @@ def test_preflight_refuses_a_run_that_cannot_start(tmp_path, args, message):
 
 def test_preflight_refuses_a_truncated_checkpoint_on_resume(tmp_path):
     from adfq.config import dump_toml
-    from adfq.rundir import RunDir
+    from services.plumbing.rundir import RunDir
 
     run_dir = tmp_path / "r"
     cfg = load_config(None, ["learner.learning_starts=64"], base="cartpole")
@@ -258,7 +264,7 @@ def test_preflight_refuses_a_truncated_checkpoint_on_resume(tmp_path):
 def test_cli_mistakes_get_one_line_not_a_traceback(tmp_path):
     """--config DIR, status of a stopped run, render-episode of a CartPole run."""
     from adfq.config import dump_toml
-    from adfq.transport import local_endpoint
+    from services.plumbing.transport import local_endpoint
 
     def run(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run(cli(*args), capture_output=True, text=True, timeout=120)
@@ -284,8 +290,8 @@ def test_weights_broadcaster_sends_the_newest_and_flushes_on_close(tmp_path):
     """Versions submitted faster than they are sent are replaced by newer ones, never sent
     out of order; the last one submitted is sent and served to late joiners before close
     returns."""
-    from adfq.transport import WEIGHTS, subscribe, wait_for_subscribers
     from services.learner.service import WeightsBroadcaster
+    from services.plumbing.transport import WEIGHTS, subscribe, wait_for_subscribers
 
     cfg = _cfg(tmp_path)
     endpoint = local_endpoint()

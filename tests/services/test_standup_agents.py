@@ -9,7 +9,7 @@ import pytest
 
 from envs.standup.poses import STAND
 from envs.standup.symmetric import build_spaces, mirror_u, pose_vector
-from services.reproduce.standup_agents import (
+from reproduce.standup_agents import (
     ADFQLearner,
     LearnerSettings,
     QLearner,

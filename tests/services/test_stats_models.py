@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 
 from adfq.config import load_config
-from adfq.stats import (
+from services.actor.core import ActorCore
+from services.plumbing.stats import (
     STATS_MODELS,
     ActorStats,
     LearnerStats,
@@ -14,8 +15,7 @@ from adfq.stats import (
     parse_stats,
     publish_values,
 )
-from services.actor.core import ActorCore
-from services.monitor.model import SHOWN, STAT_SERIES, RunModel
+from services.watchers.model import SHOWN, STAT_SERIES, RunModel
 
 
 def test_an_actors_real_stats_round_trip_unchanged():

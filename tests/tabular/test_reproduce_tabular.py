@@ -7,7 +7,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from services.reproduce.tabular import (
+from reproduce.tabular import (
     FIG45_ALGOS,
     FIG47_ALGOS,
     FIG48_ALGOS,
@@ -98,7 +98,7 @@ def test_hyperparameters_default_to_the_author_settings_and_validate() -> None:
 
 def test_noise_and_replay_only_in_stochastic_domains() -> None:
     from envs.classic.loop import loop_model
-    from services.reproduce.tabular import _make_agent
+    from reproduce.tabular import _make_agent
 
     settings = TabularSettings.full()
     model = loop_model(True)
@@ -112,7 +112,7 @@ def test_noise_and_replay_only_in_stochastic_domains() -> None:
 
 def test_semi_greedy_evaluation_is_bounded() -> None:
     from envs.classic.loop import loop_model
-    from services.reproduce.tabular import SeedStreams, _evaluate, make_domain
+    from reproduce.tabular import SeedStreams, _evaluate, make_domain
 
     model = loop_model(False)
     dom = make_domain("loop-det", "Loop", model, model, 100)

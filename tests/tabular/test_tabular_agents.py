@@ -12,7 +12,7 @@ from adfq.tabular.agents import ADFQAgent, DoubleQAgent, QLearningAgent
 from adfq.tabular.initial import first_reward_init
 from adfq.tabular.ktd import KTDQAgent
 from envs.classic.loop import loop_model
-from services.reproduce.tabular import (
+from reproduce.tabular import (
     SeedStreams,
     learn_on_trajectory,
     learn_online,
@@ -178,7 +178,7 @@ def test_ktd_matches_textbook_unscented_transform_including_self_loops() -> None
     ["ADFQ-TS", "ADFQ-eps", "Q-learning-Boltzmann", "Double Q-eps", "KTD-Q-active", "KTD-Q-eps"],
 )
 def test_batch_of_seeds_equals_seeds_one_at_a_time(algo: str) -> None:
-    from services.reproduce.tabular import _make_agent
+    from reproduce.tabular import _make_agent
 
     model = loop_model(True)
     dom = make_domain("loop-stoch", "Loop", model, loop_model(False), 200)
@@ -268,7 +268,7 @@ def test_first_reward_rule() -> None:
 
 def test_initial_means_per_domain_and_terminal_states_at_zero() -> None:
     from envs.classic.maze import maze_model
-    from services.reproduce.tabular import TabularSettings, _make_agent, initial_means
+    from reproduce.tabular import TabularSettings, _make_agent, initial_means
 
     settings = TabularSettings.quick()
     loop_init = initial_means(loop_model(False), SEEDS, None)

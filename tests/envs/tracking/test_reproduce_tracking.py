@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from services.reproduce.tracking import chapter6_config, chapter7_config, run
+from reproduce.tracking import chapter6_config, chapter7_config, run
 
 
 @pytest.mark.slow

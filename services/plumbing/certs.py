@@ -27,7 +27,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from adfq.transport import check_name
+from services.plumbing.transport import check_name
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"

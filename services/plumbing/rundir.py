@@ -104,7 +104,7 @@ class RunDir:
 
     @property
     def high_water(self) -> Path:
-        """The learner's reserved weights-version ceiling (`adfq.versions`)."""
+        """The learner's reserved weights-version ceiling (`services.plumbing.versions`)."""
         return self.checkpoints / self.HIGH_WATER
 
     # replay ----------------------------------------------------------------------------

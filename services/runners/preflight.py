@@ -12,9 +12,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from adfq.atomic import load_latest, previous_path
 from adfq.config import RunConfig
-from adfq.rundir import RunDir
+from services.plumbing.atomic import load_latest, previous_path
+from services.plumbing.rundir import RunDir
 
 __all__ = ["problems"]
 

@@ -17,7 +17,7 @@ import json
 import os
 from pathlib import Path
 
-from adfq.rundir import RunDir
+from services.plumbing.rundir import RunDir
 
 __all__ = ["GENERATION_ENV", "RunFolderBusy", "RunLock", "Generation"]
 

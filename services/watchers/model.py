@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, NamedTuple
 
-from adfq.stats import ReplayStats, parse_stats
+from services.plumbing.stats import ReplayStats, parse_stats
 
 RESTART_MATCH_NS = 60 * 10**9
 """A token's return and an uptime reset within this long are one restart, not two."""
@@ -77,7 +77,7 @@ STAT_SERIES = (
     ("learner", "sigma_mean", "beliefs", "mean \u03c3"),
 )
 """(role, stats key, chart id, series label with `{id}` for the service id); every key is a
-field of the role's stats model (`adfq.stats`)."""
+field of the role's stats model (`services.plumbing.stats`)."""
 
 SHOWN = {
     "actor": ("env_steps", "steps_per_s", "version", "return_mean_100", "episodes"),

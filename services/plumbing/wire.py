@@ -12,7 +12,8 @@ arrays and decoded straight back into a TensorDict. `decode` lets the safetensor
 loader check the layout (sizes, offsets, dtypes) and then checks, once, what only this module
 knows: run, kind, fields, array names, dtypes, shapes, finite values, ranges; `encode` runs the
 same checks, so whatever encodes also decodes. Every problem raises `WireError`, whose `kind` (a
-`Problem`) says what was wrong; services count and log them with `RejectCounter` (`adfq.rejects`).
+`Problem`) says what was wrong; services count and log them with `RejectCounter`
+(`services.plumbing.rejects`).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 from safetensors.numpy import load as _load_numpy
 from safetensors.numpy import save as _save_numpy
 
-from adfq.rejects import RejectCounter as RejectCounter
+from services.plumbing.rejects import RejectCounter as RejectCounter
 
 if TYPE_CHECKING:
     import torch

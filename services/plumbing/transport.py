@@ -1,11 +1,11 @@
 """Zenoh plumbing of the distributed service: session, key expressions, QoS and liveliness.
 
 Everything a service needs to talk to the others, and nothing about what it says (bytes are
-made in `adfq.wire`). `Keys` spells the key expressions of DESIGN.md, all under
+made in `services.plumbing.wire`). `Keys` spells the key expressions of DESIGN.md, all under
 `adfq/<run>/` so that two runs never mix. `zenoh_config` builds a config with explicit
 endpoints and multicast scouting off by default (unrelated runs on a LAN must not find each
 other); a `Security` adds TLS (`tls/` endpoints only), mutual TLS, user/password and
-access-control entries (`adfq.access` makes it from the run config). Traffic classes
+access-control entries (`services.plumbing.access` makes it from the run config). Traffic classes
 (`QoS`) follow the measurements in specs/transport.md: weights and
 the learner-replay loop use BLOCK congestion control (never silently lost, real
 back-pressure) on their own priorities, transitions BLOCK on a lower one, stats DROP on yet
@@ -178,7 +178,7 @@ class Security:
     session's own (presented when listening and, with `mtls`, when connecting); `mtls` makes
     a listener require a client certificate. `user`/`password` authenticate this session;
     `dictionary_file` (`user:password` lines) is what a listener accepts. `acl` is a Zenoh
-    `access_control` object (see `adfq.access`).
+    `access_control` object (see `services.plumbing.access`).
     """
 
     ca: str | None = None

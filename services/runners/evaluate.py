@@ -21,7 +21,7 @@ from typing import Annotated, Any
 
 import typer
 
-from adfq.rundir import RunDir
+from services.plumbing.rundir import RunDir
 
 __all__ = ["command", "evaluate_run", "format_table"]
 
@@ -52,8 +52,8 @@ def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     from safetensors import safe_open
     from safetensors.torch import load_file
 
-    from adfq.atomic import load_latest
     from services.evaluator.policy import network_weights
+    from services.plumbing.atomic import load_latest
 
     def load(p: Path) -> tuple[dict[str, Any], dict[str, Any]]:
         with safe_open(str(p), framework="pt") as f:

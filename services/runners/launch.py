@@ -28,10 +28,11 @@ from typing import Any
 
 import zenoh
 
-from adfq import access, wire
 from adfq.config import RunConfig
-from adfq.rundir import ConfigMismatch, RunDir
-from adfq.stats import (
+from services.plumbing import access, wire
+from services.plumbing.rundir import ConfigMismatch, RunDir
+from services.plumbing.runlock import GENERATION_ENV, RunFolderBusy, RunLock
+from services.plumbing.stats import (
     ActorStats,
     LearnerStats,
     ReplayStats,
@@ -40,9 +41,8 @@ from adfq.stats import (
     model_for,
     parse_stats,
 )
-from adfq.transport import Keys, local_endpoint, subscribe, watch_alive
-from services.access_cli import Router
-from services.runlock import GENERATION_ENV, RunFolderBusy, RunLock
+from services.plumbing.transport import Keys, local_endpoint, subscribe, watch_alive
+from services.runners.access_cli import Router
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
 BACKOFF_START_S = 1.0
@@ -204,7 +204,8 @@ class Launcher:
         self.keys = Keys(cfg.name)
         self.stop = threading.Event()
         self.stats: dict[str, Any] = {}
-        """The latest stats of each 'role/id', parsed into its role's model (`adfq.stats`)."""
+        """The latest stats of each 'role/id', parsed into its role's model
+        (`services.plumbing.stats`)."""
         self.last_eval: dict[str, Any] = {}
         self.reason = ""
         self.exit_code = 0
@@ -511,7 +512,8 @@ def launch(
 
     `dashboard_port` set: also serve the run's web dashboard on that loopback port.
 
-    Holds the run folder's lock (`services.runlock`) for the whole run: a second launcher on
+    Holds the run folder's lock (`services.plumbing.runlock`) for the whole run: a second launcher
+    on
     the same folder exits 2 naming this one's pid.
     """
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -539,7 +541,7 @@ def launch(
             print(f"launch: {err}", file=sys.stderr)
             return 2
         if dashboard_port is not None:
-            from services.dashboard.server import start_for_launch
+            from services.watchers.dashboard.server import start_for_launch
 
             start_for_launch(launcher.endpoint, cfg.name, run_dir, dashboard_port)
         return launcher.run()

@@ -1,8 +1,9 @@
 """Who may say what in a run: session security and Zenoh access-control rules from the config.
 
 `session_security` turns the run config's `transport.tls` / `transport.auth` into the
-`adfq.transport.Security` of one identity (`learner`, `replay`, `evaluator`, `actor-<id>`,
-`router`, `monitor`; see `adfq.certs.identity`). `acl_rules` generates the Zenoh
+`services.plumbing.transport.Security` of one identity (`learner`, `replay`, `evaluator`,
+`actor-<id>`,
+`router`, `monitor`; see `services.plumbing.certs.identity`). `acl_rules` generates the Zenoh
 `access_control` object every session of a secured run carries (the router is where it
 bites: services of a secured run are its clients). Default deny; under `adfq/<run>/`
 everyone authenticated may subscribe, query and watch liveliness, and each identity may
@@ -33,9 +34,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from adfq.certs import MONITOR, ROUTER, identity
 from adfq.config import AuthConfig, TransportConfig
-from adfq.transport import Keys, Security
+from services.plumbing.certs import MONITOR, ROUTER, identity
+from services.plumbing.transport import Keys, Security
 
 log = logging.getLogger("adfq.access")
 

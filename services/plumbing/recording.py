@@ -3,7 +3,8 @@
 Services keep a `Recorder` each: metrics and episode statistics go on JSON channels
 (schema encoding "jsonschema", message encoding "json"), which Foxglove/Lichtblick plot
 without extensions; every K-th `TransitionBatch` goes on a binary channel whose messages are
-the `adfq.wire` bytes (message encoding "safetensors"). Chunks are zstd-compressed. Files roll
+the `services.plumbing.wire` bytes (message encoding "safetensors"). Chunks are zstd-compressed.
+Files roll
 every N minutes and/or N messages, so a crash loses at most the open chunk of the newest file;
 `close()` finishes the file (services call it when SIGTERM stops them).
 
@@ -32,12 +33,13 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from adfq import wire
+from services.plumbing import wire
 
 JSON_ENCODING = "json"
 """Message encoding of metric and episode channels."""
 TRANSITIONS_ENCODING = "safetensors"
-"""Message encoding of the transitions channel: `adfq.wire` bytes of a `TransitionBatch`."""
+"""Message encoding of the transitions channel: `services.plumbing.wire` bytes of a
+`TransitionBatch`."""
 EPISODES_TOPIC = "episodes"
 TRANSITIONS_TOPIC = "transitions"
 

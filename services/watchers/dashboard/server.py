@@ -26,8 +26,8 @@ from starlette.responses import FileResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from services.monitor.model import Monitor
-from services.monitor.sources import Target, open_monitor
+from services.watchers.model import Monitor
+from services.watchers.sources import Target, open_monitor
 
 STATIC = Path(__file__).parent / "static"
 PUSH_EVERY_S = 0.05
@@ -175,7 +175,7 @@ def _check_port(host: str, port: int) -> None:
     """Raise TargetError naming the port when it cannot be bound (taken, or a bad host)."""
     import socket
 
-    from services.monitor.sources import TargetError
+    from services.watchers.sources import TargetError
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -193,7 +193,7 @@ def dashboard_command(
     host: str,
 ) -> int:
     """`adfq-train dashboard`: serve until interrupted; exit 2 with one line on bad options."""
-    from services.monitor.sources import TargetError, resolve_target
+    from services.watchers.sources import TargetError, resolve_target
 
     try:
         target = resolve_target(connect, run, run_dir)
@@ -213,7 +213,7 @@ def start_for_launch(endpoint: str, run: str, run_dir: Path, port: int) -> str |
     Returns the URL, or None after printing why not (a dashboard that cannot start must not
     stop the run).
     """
-    from services.monitor.sources import TargetError
+    from services.watchers.sources import TargetError
 
     try:
         _check_port("127.0.0.1", port)

@@ -22,15 +22,15 @@ from typing import Any, Protocol, TypeVar
 
 import zenoh
 
-from adfq import wire
-from adfq.access import session_security
-from adfq.certs import identity
 from adfq.config import RunConfig, load_config
-from adfq.recording import Recorder
-from adfq.rundir import RunDir
-from adfq.stats import ServiceStats, publish_values
-from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
-from services.runlock import Generation
+from services.plumbing import wire
+from services.plumbing.access import session_security
+from services.plumbing.certs import identity
+from services.plumbing.recording import Recorder
+from services.plumbing.rundir import RunDir
+from services.plumbing.runlock import Generation
+from services.plumbing.stats import ServiceStats, publish_values
+from services.plumbing.transport import STATS, Keys, declare_alive, declare_publisher, open_session
 
 M = TypeVar("M")
 
@@ -167,7 +167,8 @@ class ServiceShell:
     def may_write(self) -> bool:
         """Whether this service still owns the run folder; if not, log it and stop.
 
-        Call before every durable write (`services.runlock`): an orphan of an older launcher
+        Call before every durable write (`services.plumbing.runlock`): an orphan of an older
+        launcher
         generation must not overwrite what the resumed run writes.
         """
         if not self.generation.superseded():

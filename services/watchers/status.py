@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import time
 
-from adfq import wire
-from adfq.stats import LearnerStats, model_for, parse_stats
-from adfq.transport import Keys, Security, list_alive, open_session, subscribe
+from services.plumbing import wire
+from services.plumbing.stats import LearnerStats, model_for, parse_stats
+from services.plumbing.transport import Keys, Security, list_alive, open_session, subscribe
 
 
 def collect_status(
@@ -15,7 +15,7 @@ def collect_status(
     """(alive services as 'role/id', latest stats per 'role/id') gathered for `wait_s` seconds.
 
     The stats are the JSON objects as published (what `--json` prints); `parse_stats` reads
-    them as their role's model (`adfq.stats`).
+    them as their role's model (`services.plumbing.stats`).
     """
     keys = Keys(run)
     with open_session("client", None, connect, False, security=security) as session:

@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from adfq.rundir import RunDir
+from services.plumbing.rundir import RunDir
 
 __all__ = ["VERSION_BLOCK", "VersionCeiling", "reserve_versions"]
 

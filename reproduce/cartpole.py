@@ -65,7 +65,7 @@ def _config(env: str, algo: str, seed: int, steps: int, quick: bool, eval_every:
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
     import torch
 
-    from services.inline import train
+    from services.runners.inline import train
 
     env, algo, seed, steps, quick, eval_every = job
     torch.set_num_threads(1)

@@ -13,8 +13,8 @@ from typing import Annotated, Any
 
 import typer
 
-from services.monitor.model import SHOWN, RunModel, sparkline
-from services.monitor.options import ConnectOpt, RunDirOpt
+from services.watchers.model import SHOWN, RunModel, sparkline
+from services.watchers.options import ConnectOpt, RunDirOpt
 
 SPARK_WIDTH = 48
 THROUGHPUT = (
@@ -71,7 +71,7 @@ def watch(target, once: bool, wait_s: float, every_s: float) -> int:
     from rich.console import Console
     from rich.live import Live
 
-    from services.monitor.sources import open_monitor
+    from services.watchers.sources import open_monitor
 
     monitor, feed = open_monitor(target)
     console = Console()
@@ -113,7 +113,7 @@ def command(
     ] = 3.0,
 ) -> None:
     """Watch a run in the terminal: services, restarts, sparklines of eval and throughput."""
-    from services.monitor.sources import TargetError, resolve_target
+    from services.watchers.sources import TargetError, resolve_target
 
     try:
         target = resolve_target(connect, run, run_dir)

@@ -1,8 +1,9 @@
 """Counting the messages a service drops: every reject counted, the first of each kind logged.
 
-A service decodes with `adfq.wire.decode` and hands every `WireError` here, so bad input is
+A service decodes with `services.plumbing.wire.decode` and hands every `WireError` here, so bad
+input is
 dropped with one log line per kind of problem and a count in the service's stats, and the service
-keeps running. `adfq.wire.RejectCounter` is this class.
+keeps running. `services.plumbing.wire.RejectCounter` is this class.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import threading
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from adfq.wire import WireError
+    from services.plumbing.wire import WireError
 
 
 class RejectCounter:
@@ -22,7 +23,7 @@ class RejectCounter:
 
     Args:
         logger: where the first reject of each kind is logged (warning level);
-            default the `adfq.wire` logger.
+            default the `services.plumbing.wire` logger.
         what: what the counter guards, used in the log line (e.g. "transitions").
     """
 

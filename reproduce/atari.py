@@ -57,7 +57,7 @@ def _config(game: str, algo: str, seed: int, steps: int, quick: bool, device: st
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
     import torch
 
-    from services.inline import train
+    from services.runners.inline import train
 
     game, algo, seed, steps, quick, device = job
     torch.set_num_threads(1)
@@ -80,7 +80,7 @@ def _plot(runs: list[dict[str, Any]], out: Path, game: str, algos: list[str]) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from services.reproduce.cartpole import LABELS, _curves
+    from reproduce.cartpole import LABELS, _curves
 
     rows = [{**r, "env": r["game"]} for r in runs]
     for key, fname, ylabel in (
@@ -152,7 +152,7 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from services.reproduce.cartpole import LABELS, _mean_std
+    from reproduce.cartpole import LABELS, _mean_std
 
     runs = []
     bar = Progress(

@@ -2,7 +2,7 @@
 
 Learns four tabular learners in the pybullet simulation — LS (Q-learning in symmetric spaces,
 Algorithm 6), non-LS(28) (S and A only), non-LS(46) (S ∪ X and A ∪ B, no symmetry) and tabular
-ADFQ on LS's spaces (``services.reproduce.standup_agents``) — then evaluates each, and the
+ADFQ on LS's spaces (``reproduce.standup_agents``) — then evaluates each, and the
 manual motion (M_F / M_B), from the 15 seeded fallen poses of ``envs.standup.evaluation``:
 successes and transitions to stand. The spaces come from the shipped 8 + 8 clustering
 (``envs/standup/data/clusters_ls28.json``, written by ``adfq-train standup fit-clusters``) plus
@@ -53,7 +53,7 @@ GIF_EVERY = 6
 def clusters_path() -> Path:
     """The shipped 8 + 8 clustering."""
     from envs.standup.clusters import ARTIFACT
-    from services.standup_commands import LS28_ARTIFACT
+    from reproduce.standup_commands import LS28_ARTIFACT
 
     return ARTIFACT.with_name(LS28_ARTIFACT)
 
@@ -79,7 +79,7 @@ def _job(job: tuple) -> dict[str, Any]:
     import torch
 
     from envs.standup.evaluation import ManualMotion, evaluate
-    from services.reproduce.standup_agents import ADFQLearner, QLearner, learn, pose_of
+    from reproduce.standup_agents import ADFQLearner, QLearner, learn, pose_of
 
     method, seed, steps, starts, sim, path = job
     torch.set_num_threads(1)
@@ -274,7 +274,7 @@ def _speed(runs: list[dict[str, Any]], seeds: int) -> str:
 def _settings(steps: int, starts, sim: dict[str, Any], path: str, seeds: int) -> str:
     from dataclasses import asdict
 
-    from services.reproduce.standup_agents import LearnerSettings
+    from reproduce.standup_agents import LearnerSettings
 
     sp = _spaces(path)
     shown = Path(path).resolve()

@@ -18,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-from adfq.certs import CA_CERT, DICTIONARY, ROUTER, default_identities, make_secrets
+from services.plumbing.certs import CA_CERT, DICTIONARY, ROUTER, default_identities, make_secrets
 
 SecretsOpt = Annotated[
     Path | None,
@@ -96,7 +96,7 @@ class Router:
 
     A secured router declares `alive/router/0` and publishes its stats every second on
     `stats/router/0`; with access control on they hold the count of what Zenoh refused
-    (`adfq.access.DenialLog`) as `denied` and `denied_by`, and of the connections it
+    (`services.plumbing.access.DenialLog`) as `denied` and `denied_by`, and of the connections it
     refused as `refused_connections` and `refused_connections_by` (`count_denials=False`: rules
     without counting, for benchmarks).
 
@@ -112,8 +112,14 @@ class Router:
         *,
         count_denials: bool = True,
     ) -> None:
-        from adfq.access import DenialLog, session_security
-        from adfq.transport import STATS, Keys, declare_alive, declare_publisher, open_session
+        from services.plumbing.access import DenialLog, session_security
+        from services.plumbing.transport import (
+            STATS,
+            Keys,
+            declare_alive,
+            declare_publisher,
+            open_session,
+        )
 
         self.run = cfg.name
         security = session_security(
@@ -139,8 +145,8 @@ class Router:
             self._thread.start()
 
     def _publish(self) -> None:
-        from adfq import wire
-        from adfq.stats import RouterStats, publish_values
+        from services.plumbing import wire
+        from services.plumbing.stats import RouterStats, publish_values
 
         while not self._stop.wait(1.0):
             values: dict = {"secured": self.secured}
@@ -173,8 +179,8 @@ class Router:
 
 def credential_problems(cfg) -> list[str]:
     """One line per identity of the run whose credential files are missing (launch preflight)."""
-    from adfq.access import session_security
-    from adfq.certs import identity
+    from services.plumbing.access import session_security
+    from services.plumbing.certs import identity
 
     who = [ROUTER, "replay", "learner", "evaluator"]
     who += [identity("actor", i) for i in range(cfg.actor.num_actors)]
@@ -189,8 +195,8 @@ def credential_problems(cfg) -> list[str]:
 
 def check_service_credentials(cfg, role: str, service_id: str) -> None:
     """Exit 2 with one line when a secured run's service lacks its credential files."""
-    from adfq.access import session_security
-    from adfq.certs import identity
+    from services.plumbing.access import session_security
+    from services.plumbing.certs import identity
 
     try:
         session_security(cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id))
@@ -201,10 +207,10 @@ def check_service_credentials(cfg, role: str, service_id: str) -> None:
 
 def monitor_security(secrets: Path | None, run_dir: Path | None):
     """`status`'s credentials: from `--secrets`, else from the run folder's config (or None)."""
-    from adfq.access import session_security
-    from adfq.certs import MONITOR
     from adfq.config import load_config
-    from adfq.rundir import RunDir
+    from services.plumbing.access import session_security
+    from services.plumbing.certs import MONITOR
+    from services.plumbing.rundir import RunDir
 
     saved = RunDir(run_dir).config if run_dir is not None else None
     if secrets is not None:
@@ -222,7 +228,7 @@ def monitor_security(secrets: Path | None, run_dir: Path | None):
 
 def make_run_secrets(run_dir: Path, num_actors: int) -> Path:
     """`launch --secure`: a CA, certificates and passwords in `<run>/secrets` (0700)."""
-    from adfq.rundir import RunDir
+    from services.plumbing.rundir import RunDir
 
     folder = RunDir(run_dir).ensure_secrets()
     if not (folder / CA_CERT).exists():

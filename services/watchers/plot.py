@@ -15,8 +15,8 @@ from typing import Annotated
 
 import typer
 
-from adfq.rundir import RunDir
-from services.monitor.model import Monitor, RunModel
+from services.plumbing.rundir import RunDir
+from services.watchers.model import Monitor, RunModel
 
 STYLES = ("-", "--", ":", "-.")
 COLUMNS = 3
@@ -34,7 +34,7 @@ def load_run(run_dir: Path) -> RunModel:
     Raises:
         PlotError: not a folder, or no recording with stats in it.
     """
-    from services.monitor.sources import load_recordings
+    from services.watchers.sources import load_recordings
 
     if not RunDir(run_dir).recordings.is_dir():
         raise PlotError(f"--run-dir: {run_dir} has no recordings/ folder (not a launch run?)")

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from services.monitor.options import ConnectOpt, RunDirOpt
+from services.watchers.options import ConnectOpt, RunDirOpt
 
 
 def command(
@@ -21,6 +21,6 @@ def command(
     ] = "127.0.0.1",
 ) -> None:
     """Serve a live web page of a run's curves, throughput and services (Zenoh -> browser)."""
-    from services.dashboard.server import dashboard_command
+    from services.watchers.dashboard.server import dashboard_command
 
     raise typer.Exit(dashboard_command(connect, run, run_dir, port, host))

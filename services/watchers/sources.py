@@ -21,11 +21,11 @@ from pathlib import Path
 
 import zenoh
 
-from adfq import wire
-from adfq.recording import read_messages, recording_files
-from adfq.rundir import RunDir
-from adfq.transport import ROOT, Keys, open_session, subscribe, watch_alive
-from services.monitor.model import Monitor
+from services.plumbing import wire
+from services.plumbing.recording import read_messages, recording_files
+from services.plumbing.rundir import RunDir
+from services.plumbing.transport import ROOT, Keys, open_session, subscribe, watch_alive
+from services.watchers.model import Monitor
 
 log = logging.getLogger("adfq.monitor")
 EVAL_TOPIC = "/metrics/eval"

@@ -152,7 +152,7 @@ def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[st
     from safetensors.torch import save_file
 
     from adfq.config import dump_toml
-    from services.inline import train
+    from services.runners.inline import train
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
