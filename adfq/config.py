@@ -99,6 +99,19 @@ class AlgoConfig(_Model):
         description="ADFQ variance floor (the author's varth): sigma is clipped to "
         "sqrt(var_floor) before the update and posterior variances are floored at it",
     )
+    var_ceiling: float = Field(
+        default=1e4,
+        gt=0.0,
+        description="ADFQ variance ceiling: where a belief is used (the target network's "
+        "beliefs, Thompson draws) rho is clipped to [-log sqrt(var_ceiling), "
+        "-log sqrt(var_floor)], as the author clips rho before the loss",
+    )
+    thompson_draw: Literal["per_action", "shared"] = Field(
+        default="per_action",
+        description="Thompson sampling: one normal draw per action (thesis 7.4.1: 'samples "
+        "Q-values for all actions') or one per env step shared by all actions (the author's "
+        "build_graph.py: argmax mu + sigma * eps)",
+    )
     loss_on: Literal["rho", "sigma"] = Field(
         default="rho",
         description="ADFQ second Huber term on rho = -log sigma (published) or on sigma",
@@ -109,6 +122,10 @@ class AlgoConfig(_Model):
     def _check(self) -> AlgoConfig:
         if self.policy == "thompson" and self.kind != "adfq":
             raise ValueError("policy 'thompson' needs a Q-belief: set kind = 'adfq'")
+        if self.var_ceiling <= self.var_floor:
+            raise ValueError(
+                f"var_ceiling ({self.var_ceiling}) must exceed var_floor ({self.var_floor})"
+            )
         if self.eps_end > self.eps_start:
             raise ValueError(
                 f"eps_end ({self.eps_end}) must not exceed eps_start ({self.eps_start})"
@@ -127,6 +144,11 @@ class NetConfig(_Model):
         min_length=1,
         max_length=16,
         description="hidden layer widths of the MLP part (after the convs for attn/nature_cnn)",
+    )
+    conv_padding: Literal["valid", "same"] = Field(
+        default="valid",
+        description="padding of the ATTN convolutions: none (3 x 3 x 40 = 360 features) or "
+        "TensorFlow's SAME, the author's layers.convolution2d default (5 x 5 x 40 = 1000)",
     )
 
 

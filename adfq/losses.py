@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -153,6 +154,7 @@ class ADFQLoss(LossModule):
         var_floor: float = 1e-10,
         loss_on: str = "rho",
         huber_delta: float = 1.0,
+        var_ceiling: float = 1e4,
     ) -> None:
         super().__init__()
         if loss_on not in ("rho", "sigma"):
@@ -163,8 +165,12 @@ class ADFQLoss(LossModule):
         self.convert_to_functional(module, "value_network", create_target_params=True)
         object.__setattr__(self, "_target", _TargetNet(self, value_network))
         self.gamma = gamma
-        if not var_floor > 0:
-            raise ValueError(f"var_floor must be > 0, got {var_floor}")
+        if not 0 < var_floor < var_ceiling:
+            raise ValueError(f"need 0 < var_floor < var_ceiling, got {var_floor}, {var_ceiling}")
+        # rho = -log sigma of the target's beliefs is clipped into the range these variances
+        # imply before the update, so a diverging sigma head cannot overflow exp(-2 rho).
+        self.rho_low = -0.5 * math.log(var_ceiling)
+        self.rho_high = -0.5 * math.log(var_floor)
         self.noise_var = noise_var
         self.var_floor = var_floor
         self.loss_on = loss_on
@@ -214,6 +220,7 @@ class ADFQLoss(LossModule):
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
             target = self._target.packed(torch.cat([obs, next_obs], dim=0))
+            target[:, num_actions:].clamp_(self.rho_low, self.rho_high)
             # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
             post = adfq_rho_update(
                 target[:batch].gather(1, index),
@@ -231,7 +238,8 @@ class ADFQLoss(LossModule):
         if self.loss_on == "rho":
             fitted = pred
         else:
-            fitted = torch.stack((pred[:, 0], torch.exp(-pred[:, 1])), dim=1)
+            sigma = torch.exp(-pred[:, 1].clamp(self.rho_low, self.rho_high))
+            fitted = torch.stack((pred[:, 0], sigma), dim=1)
             wanted = post[:, ::2]
         losses = F.huber_loss(fitted, wanted, reduction="none", delta=self.huber_delta)
         tensordict.set(keys.priority, priority.to(pred.device))
@@ -246,7 +254,7 @@ class ADFQLoss(LossModule):
         means = np.array(
             (
                 host_pred[:, 0].mean(),
-                np.exp(-host_pred[:, 1]).mean(),
+                np.exp(-np.clip(host_pred[:, 1], self.rho_low, self.rho_high)).mean(),
                 host_post[:, 0].mean(),
                 host_post[:, 2].mean(),
             ),
@@ -392,6 +400,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             var_floor=algo.var_floor,
             loss_on=algo.loss_on,
             huber_delta=algo.huber_delta,
+            var_ceiling=algo.var_ceiling,
         )
     loss = LeanDQNLoss(network, num_actions, double_dqn=algo.kind == "double_dqn")
     loss.make_value_estimator(gamma=algo.gamma)

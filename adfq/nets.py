@@ -77,11 +77,29 @@ class MLPBody(nn.Module):
         return self.layers(obs.flatten(1).float())
 
 
+_ATTN_PADDING: dict[str, tuple[tuple[int, int, int, int] | None, ...]] = {
+    # (left, right, top, bottom) zero padding before each of the two convs.
+    "valid": (None, None),
+    # TensorFlow's SAME: out = ceil(in / stride), the extra padding row/column at the end:
+    # 25 -> 9 (pad 3 = 1 + 2), 9 -> 5 (pad 2 = 1 + 1).
+    "same": ((1, 2, 1, 2), (1, 1, 1, 1)),
+}
+
+
+def _conv_side(height: int, pads: tuple[tuple[int, int, int, int] | None, ...]) -> int:
+    """Side of the ATTN body's last feature map (kernels 4 and 3, strides 3 and 2)."""
+    for (kernel, stride), pad in zip(((4, 3), (3, 2)), pads, strict=True):
+        height = (height + (pad[0] + pad[1] if pad else 0) - kernel) // stride + 1
+    return height
+
+
 class ATTNBody(nn.Module):
     """ATTN network body (thesis 7.3): [B, 3125 + F] -> [B, hidden[-1]] (layout in module doc)."""
 
-    def __init__(self, in_dim: int, hidden: Sequence[int]) -> None:
+    def __init__(self, in_dim: int, hidden: Sequence[int], padding: str = "valid") -> None:
         super().__init__()
+        if padding not in _ATTN_PADDING:
+            raise ValueError(f"net.conv_padding: must be one of {sorted(_ATTN_PADDING)}")
         if in_dim <= _ATTN_MAP_SIZE:
             raise ValueError(
                 f"ATTN observation must hold the {ATTN_MAP_SHAPE} map plus features: "
@@ -89,14 +107,17 @@ class ATTNBody(nn.Module):
             )
         self.num_features = in_dim - _ATTN_MAP_SIZE
         channels, height, _ = ATTN_MAP_SHAPE
-        self.convs = nn.Sequential(
-            nn.Conv2d(channels, 20, kernel_size=4, stride=3),
-            nn.ReLU(),
-            nn.Conv2d(20, 40, kernel_size=3, stride=2),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        side = ((height - 4) // 3 + 1 - 3) // 2 + 1
+        pads = _ATTN_PADDING[padding]
+        layers: list[nn.Module] = []
+        for pad, conv in zip(
+            pads,
+            (nn.Conv2d(channels, 20, kernel_size=4, stride=3), nn.Conv2d(20, 40, 3, stride=2)),
+            strict=True,
+        ):
+            # "valid" adds no padding module, so its parameter names stay convs.0 / convs.2.
+            layers += [nn.ZeroPad2d(pad), conv, nn.ReLU()] if pad else [conv, nn.ReLU()]
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        side = _conv_side(height, pads)
         self.layers, self.out_dim = _mlp(40 * side * side + self.num_features, hidden)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -178,7 +199,7 @@ class QNet(nn.Module):
 
 
 def make_body(
-    body: str, obs_shape: Sequence[int], hidden: Sequence[int]
+    body: str, obs_shape: Sequence[int], hidden: Sequence[int], conv_padding: str = "valid"
 ) -> MLPBody | ATTNBody | NatureCNNBody:
     """A network body with an ``out_dim`` attribute.
 
@@ -186,6 +207,7 @@ def make_body(
         body: "mlp", "attn" or "nature_cnn".
         obs_shape: shape of one observation (without the batch dimension).
         hidden: hidden layer widths of the MLP part.
+        conv_padding: ATTN only: "valid" or "same" (see ``_ATTN_PADDING``).
 
     Returns:
         The body module mapping [B, *obs_shape] to [B, out_dim].
@@ -197,7 +219,7 @@ def make_body(
     if body == "mlp":
         return MLPBody(in_dim, hidden)
     if body == "attn":
-        return ATTNBody(in_dim, hidden)
+        return ATTNBody(in_dim, hidden, conv_padding)
     if body == "nature_cnn":
         return NatureCNNBody(obs_shape, hidden)
     raise ValueError(f"net.body: unknown body {body!r}")
@@ -222,7 +244,7 @@ def build_network(
     shape = getattr(obs_space, "shape", None)
     if not shape:
         raise ValueError(f"observation space {obs_space} has no shape; use a Box space")
-    body = make_body(cfg.net.body, tuple(shape), cfg.net.hidden)
+    body = make_body(cfg.net.body, tuple(shape), cfg.net.hidden, cfg.net.conv_padding)
     if cfg.algo.kind == "adfq":
         return QBeliefNet(body, num_actions, mu0=cfg.algo.mu0, sigma0=cfg.algo.sigma0)
     return QNet(body, num_actions)

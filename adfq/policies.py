@@ -1,7 +1,9 @@
 """Behaviour and evaluation policies, batched over environments (thesis 5.4, 7.3).
 
 Thompson sampling draws one independent sample q ~ N(mu(s, a), sigma(s, a)^2) for every action
-and every environment from the Q-belief and takes the argmax [124]; epsilon-greedy takes a
+and every environment from the Q-belief and takes the argmax [124] (thesis 7.4.1); the
+``shared`` draw is the author's variant, one eps ~ N(0, 1) per environment and step for all
+actions, argmax mu + sigma * eps, which is greedy while the sigmas are equal; epsilon-greedy takes a
 uniformly random action with probability epsilon (annealed linearly, 1.0 -> 0.01 over the first
 10 % of the run in chapter 5) and the greedy action otherwise; greedy is the argmax of the means.
 Every random draw comes from a seeded ``torch.Generator`` so a run is reproducible.
@@ -9,6 +11,7 @@ Every random draw comes from a seeded ``torch.Generator`` so a run is reproducib
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -19,6 +22,7 @@ __all__ = [
     "apex_epsilon",
     "egreedy_actions",
     "greedy_actions",
+    "rho_bounds",
     "thompson_actions",
 ]
 
@@ -78,14 +82,22 @@ def egreedy_actions(
 
 
 def thompson_actions(
-    mu: torch.Tensor, rho: torch.Tensor, generator: torch.Generator | None = None
+    mu: torch.Tensor,
+    rho: torch.Tensor,
+    generator: torch.Generator | None = None,
+    *,
+    shared: bool = False,
+    rho_bounds: tuple[float, float] | None = None,
 ) -> torch.Tensor:
-    """Thompson sampling: argmax_a of q ~ N(mu, exp(-rho)^2), one sample per (env, action).
+    """Thompson sampling: argmax_a of q ~ N(mu, exp(-rho)^2).
 
     Args:
         mu: [E, A] belief means.
         rho: [E, A] -log of the belief standard deviations.
         generator: source of the normal draws.
+        shared: one draw per env for all actions ([E, 1], the author's variant) instead of
+            one per (env, action).
+        rho_bounds: (low, high) rho is clipped into first, so sigma stays finite.
 
     Returns:
         [E] int64 actions.
@@ -93,8 +105,16 @@ def thompson_actions(
     _check_2d("mu", mu)
     if rho.shape != mu.shape:
         raise ValueError(f"rho shape {tuple(rho.shape)} != mu shape {tuple(mu.shape)}")
-    noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+    if rho_bounds is not None:
+        rho = rho.clamp(*rho_bounds)
+    shape = (mu.shape[0], 1) if shared else mu.shape
+    noise = torch.randn(shape, generator=generator, device=mu.device, dtype=mu.dtype)
     return (mu + torch.exp(-rho) * noise).argmax(dim=1)
+
+
+def rho_bounds(var_floor: float, var_ceiling: float) -> tuple[float, float]:
+    """(low, high) of rho = -log sigma for variances in [var_floor, var_ceiling]."""
+    return -0.5 * math.log(var_ceiling), -0.5 * math.log(var_floor)
 
 
 class Policy:
@@ -105,6 +125,8 @@ class Policy:
         seed: seed of the policy's own generator.
         schedule: epsilon as a function of the env step (egreedy); ignored otherwise.
         fixed_eps: a constant epsilon (Ape-X actors, evaluation) instead of ``schedule``.
+        thompson_draw: "per_action" or "shared" (see ``thompson_actions``).
+        rho_bounds: thompson: the rho range of ``rho_bounds(var_floor, var_ceiling)``.
 
     Call with ``(outputs, step)`` where ``outputs`` is ``(mu, rho)`` for a Q-belief network or
     the Q values [E, A] of a Q network; returns [E] int64 actions.
@@ -116,11 +138,17 @@ class Policy:
         seed: int,
         schedule: LinearSchedule | None = None,
         fixed_eps: float | None = None,
+        thompson_draw: str = "per_action",
+        rho_bounds: tuple[float, float] | None = None,
     ) -> None:
         if kind not in ("thompson", "egreedy", "greedy"):
             raise ValueError(f"policy: unknown kind {kind!r}")
         if kind == "egreedy" and schedule is None and fixed_eps is None:
             raise ValueError("policy 'egreedy' needs a schedule or a fixed_eps")
+        if thompson_draw not in ("per_action", "shared"):
+            raise ValueError(f"thompson_draw: unknown {thompson_draw!r}")
+        self.shared_draw = thompson_draw == "shared"
+        self.rho_bounds = rho_bounds
         self.kind = kind
         self.schedule = schedule
         self.fixed_eps = fixed_eps
@@ -141,7 +169,13 @@ class Policy:
         if self.kind == "thompson":
             if not isinstance(outputs, tuple):
                 raise ValueError("Thompson sampling needs (mu, rho) from a Q-belief network")
-            return thompson_actions(outputs[0], outputs[1], self.generator)
+            return thompson_actions(
+                outputs[0],
+                outputs[1],
+                self.generator,
+                shared=self.shared_draw,
+                rho_bounds=self.rho_bounds,
+            )
         values = outputs[0] if isinstance(outputs, tuple) else outputs
         if self.kind == "greedy":
             return greedy_actions(values)

@@ -444,5 +444,16 @@ def version() -> None:
     typer.echo(dist_version("adfq-train"))
 
 
+def main() -> None:
+    """The console entry point: the Typer app, with a diverged run reported in one line."""
+    from services.learner.core import TrainingDiverged
+
+    try:
+        app()
+    except TrainingDiverged as err:
+        typer.echo(f"adfq-train: {err}", err=True)
+        raise SystemExit(1) from None
+
+
 if __name__ == "__main__":
-    app()
+    main()

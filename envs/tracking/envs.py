@@ -28,7 +28,9 @@ Observation layout (float32, Box):
 Constructor options (all envs): ``num_targets``, ``map_name`` (``"empty"``, ``"train"``,
 ``"unseen"``), ``map_size`` (metres, empty maps), ``q`` (true target noise), ``q_b`` (belief
 noise), ``v_max``, ``a2b``/``b2t`` (initial distance ranges), ``blocked`` (None, True, False),
-``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``render_mode``.
+``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``render_mode``; ATTN
+also ``side_patch_ahead`` (metres forward of the left/right visit patches' centres, see
+:func:`envs.tracking.visitmap.patch_centres`).
 ``reset(options=...)`` accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
 
 Occlusion of the initial pose: ``blocked=True``/``False`` requires the agent->belief and
@@ -62,7 +64,7 @@ from envs.tracking.sensor import (
     relative_polar,
 )
 from envs.tracking.targets import TargetModel
-from envs.tracking.visitmap import NUM_PATCHES, PATCH_CELLS, VisitMap
+from envs.tracking.visitmap import NUM_PATCHES, PATCH_CELLS, VisitMap, patch_centres
 
 MAP_NAMES = ("empty", "train", "unseen")
 RANDOM_MAP_SIZE = 72.4
@@ -116,6 +118,7 @@ class TrackingEnv(gym.Env):
         freeze_until_seen: bool = False,
         episode_len: int = 100,
         repulsion_squared: bool = False,
+        side_patch_ahead: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
         if int(num_targets) < 1:
@@ -135,6 +138,9 @@ class TrackingEnv(gym.Env):
         self.a2b = _range("a2b", d["a2b"] if a2b is None else a2b)
         self.b2t = _range("b2t", d["b2t"] if b2t is None else b2t)
         self.blocked = blocked
+        if not -20.0 <= side_patch_ahead <= 20.0:
+            raise ValueError(f"side_patch_ahead: must be in [-20, 20] m (got {side_patch_ahead})")
+        self.patch_centres = patch_centres(float(side_patch_ahead))
         self.p_blocked = p_blocked
         if self.p_blocked is not None and not 0.0 <= self.p_blocked <= 1.0:
             raise ValueError(f"p_blocked: must be None or in [0, 1] (got {self.p_blocked})")
@@ -222,7 +228,7 @@ class TrackingEnv(gym.Env):
             "agent": [self.agent.copy()],
             "targets": [self.targets[:, :2].copy()],
         }
-        self.visit = VisitMap(self.map) if self.use_maps else None
+        self.visit = VisitMap(self.map, self.patch_centres) if self.use_maps else None
         scan = cast_rays(self.agent, self.map)
         if self.visit is not None:
             self.visit.refresh(scan.scanned)

@@ -19,7 +19,7 @@ import numpy as np
 
 from envs.tracking.agent import TAU
 from envs.tracking.sensor import HALF_FOV, SENSOR_RANGE
-from envs.tracking.visitmap import PATCH_CELLS, PATCH_CENTRES
+from envs.tracking.visitmap import PATCH_CELLS
 
 
 def draw_frame(env: Any, dpi: int = 80, size_in: float = 6.0) -> np.ndarray:
@@ -67,7 +67,7 @@ def draw_frame(env: Any, dpi: int = 80, size_in: float = 6.0) -> np.ndarray:
     if e.visit is not None:
         half = 0.5 * PATCH_CELLS * gm.resolution
         square = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
-        for centre in PATCH_CENTRES:
+        for centre in e.visit.centres:
             ax.add_patch(
                 Polygon(
                     (square + centre) @ rot + (x, y),

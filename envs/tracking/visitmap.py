@@ -8,6 +8,9 @@ frame, stacked channels-first ``[5, 25, 25]``:
 - ch 0: occupancy directly ahead, centre (5, 0) m; free -1, occupied or outside +1.
 - ch 1: visit frequency on the left, centre (0, +10) m.
 - ch 2: visit frequency on the right, centre (0, -10) m.
+
+(``side_ahead`` moves the left/right centres forward: 5 m puts them at forward [0, 10] m,
+beside the occupancy patch, where the author's ``map_utils`` samples them.)
 - ch 3: visit frequency further ahead, centre (15, 0) m.
 - ch 4: visit frequency behind, centre (-5, 0) m.
 
@@ -34,6 +37,14 @@ NUM_PATCHES = 5
 PATCH_CENTRES = np.array([(5.0, 0.0), (0.0, 10.0), (0.0, -10.0), (15.0, 0.0), (-5.0, 0.0)])
 """Agent-frame centres (forward, left) in metres of the five patches."""
 
+
+def patch_centres(side_ahead: float = 0.0) -> np.ndarray:
+    """``PATCH_CENTRES`` with the left/right patches centred ``side_ahead`` metres forward."""
+    centres = PATCH_CENTRES.copy()
+    centres[1:3, 0] = side_ahead
+    return centres
+
+
 DECAY_BASE = 0.7
 
 
@@ -42,10 +53,14 @@ class VisitMap:
 
     Args:
         gridmap: the map (shape, resolution, occupancy).
+        centres: [5, 2] agent-frame patch centres (default ``PATCH_CENTRES``).
     """
 
-    def __init__(self, gridmap: GridMap) -> None:
+    def __init__(self, gridmap: GridMap, centres: np.ndarray = PATCH_CENTRES) -> None:
+        if centres.shape != (NUM_PATCHES, 2):
+            raise ValueError(f"centres: expected shape [5, 2], got {centres.shape}")
         self.map = gridmap
+        self.centres = centres
         self.values = np.zeros(gridmap.shape, dtype=np.float64)
         self._flat = self.values.ravel()
         self._occ_flat = gridmap.occupied.ravel()
@@ -53,8 +68,8 @@ class VisitMap:
         k = (np.arange(PATCH_CELLS) - PATCH_CELLS // 2) * res
         fi, lj = np.meshgrid(k, k, indexing="ij")
         # [5, 25, 25] agent-frame sample coordinates, flattened for one lookup.
-        self._fwd = (PATCH_CENTRES[:, 0, None, None] + fi[None]).ravel()
-        self._left = (PATCH_CENTRES[:, 1, None, None] + lj[None]).ravel()
+        self._fwd = (centres[:, 0, None, None] + fi[None]).ravel()
+        self._left = (centres[:, 1, None, None] + lj[None]).ravel()
         self._is_occ_channel = np.zeros((NUM_PATCHES, PATCH_CELLS * PATCH_CELLS), dtype=bool)
         self._is_occ_channel[0] = True
         self._is_occ_channel = self._is_occ_channel.ravel()

@@ -32,7 +32,7 @@ from tensordict import TensorDict
 from adfq.batches import transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.nets import build_network
-from adfq.policies import LinearSchedule, Policy, apex_epsilon
+from adfq.policies import LinearSchedule, Policy, apex_epsilon, rho_bounds
 from envs import env_factory
 from services.plumbing import wire
 
@@ -98,6 +98,8 @@ class ActorCore:
             seed=derive_seed(cfg.seed, "actor-policy", actor_id),
             schedule=schedule,
             fixed_eps=fixed,
+            thompson_draw=cfg.algo.thompson_draw,
+            rho_bounds=rho_bounds(cfg.algo.var_floor, cfg.algo.var_ceiling),
         )
         self._obs = [
             env.reset(seed=derive_seed(cfg.seed, "env", actor_id, i))[0]

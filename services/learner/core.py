@@ -33,9 +33,27 @@ from adfq.losses import build_loss, loss_terms, make_target_updater, transition_
 from adfq.nets import build_network
 from services.plumbing.atomic import write_durably
 
-__all__ = ["CHECKPOINT_SCHEMA", "LearnerCore"]
+__all__ = ["CHECKPOINT_SCHEMA", "LearnerCore", "TrainingDiverged"]
 
 CHECKPOINT_SCHEMA = "adfq.learner.checkpoint/1"
+
+
+class TrainingDiverged(FloatingPointError):
+    """The loss of an update is not finite: the network has diverged (the step is not applied).
+
+    The message names the update, the loss terms and the config keys to look at.
+    """
+
+    def __init__(self, step: int, metrics: dict[str, Any], kind: str) -> None:
+        self.step = step
+        terms = ", ".join(f"{k}={v:.4g}" for k, v in metrics.items() if k.startswith("loss"))
+        keys = "learner.lr, learner.grad_clip, learner.target_update_every"
+        if kind == "adfq":
+            keys += ", algo.noise_var, algo.var_floor, algo.var_ceiling"
+        super().__init__(
+            f"non-finite loss at learner update {step} ({terms}): the network diverged; "
+            f"look at {keys}"
+        )
 
 
 class LearnerCore:
@@ -81,7 +99,8 @@ class LearnerCore:
              priorities [B] float32 on the CPU).
 
         Raises:
-            FloatingPointError: when the loss is not finite (the step is not applied).
+            TrainingDiverged: (a FloatingPointError) when the loss is not finite; the step is
+                not applied.
         """
         td = batch if isinstance(batch, TensorDictBase) else transition_tensordict(batch)
         if td.device != self.device and not (td.device is None and self.device.type == "cpu"):
@@ -105,7 +124,7 @@ class LearnerCore:
         metrics: dict[str, Any] = dict(zip(names, torch.stack(values).tolist(), strict=True))
         loss = metrics["loss"]
         if not math.isfinite(loss):
-            raise FloatingPointError(f"non-finite loss {loss} at learner step {self.step}")
+            raise TrainingDiverged(self.step, metrics, self.cfg.algo.kind)
         self._adam_step()
         self.target_updater.step()
         if versions is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import gymnasium as gym
 import pytest
@@ -227,7 +228,9 @@ def test_lean_dqn_forward_equals_torchrl_dqn_forward(kind):
 
 def _reference_adfq_terms(loss, net, batch, weights):
     """Thesis 5.3 written out term by term: the online (mu, rho)(s, a), the ADFQ target from
-    the target network's beliefs, one Huber loss per head, priorities |d mu| + |d rho|."""
+    the target network's beliefs (variances clipped to [var_floor, var_ceiling]), one Huber
+    loss per head, priorities |d mu| + |d rho|."""
+    var_bounds = (loss.var_floor, math.exp(-2 * loss.rho_low))
     target_net = copy.deepcopy(net)
     target_net.load_state_dict(
         {k.removeprefix("module."): v for k, v in
@@ -241,9 +244,9 @@ def _reference_adfq_terms(loss, net, batch, weights):
         n_mu, n_rho = target_net(batch["next_observation"])
         post_mean, post_var = adfq_update(
             t_mu.gather(1, action)[:, 0],
-            torch.exp(-2 * t_rho.gather(1, action)[:, 0]).clamp_min(loss.var_floor),
+            torch.exp(-2 * t_rho.gather(1, action)[:, 0]).clamp(*var_bounds),
             n_mu,
-            torch.exp(-2 * n_rho).clamp_min(loss.var_floor),
+            torch.exp(-2 * n_rho).clamp(*var_bounds),
             batch["reward"],
             loss.gamma,
             batch["terminated"],
@@ -253,7 +256,8 @@ def _reference_adfq_terms(loss, net, batch, weights):
     if loss.loss_on == "rho":
         std_term = F.huber_loss(rho_sa, -0.5 * torch.log(post_var), reduction="none")
     else:
-        std_term = F.huber_loss(torch.exp(-rho_sa), post_var.sqrt(), reduction="none")
+        sigma_sa = torch.exp(-rho_sa.clamp(loss.rho_low, loss.rho_high))
+        std_term = F.huber_loss(sigma_sa, post_var.sqrt(), reduction="none")
     mean_term = F.huber_loss(mu_sa, post_mean, reduction="none")
     w = torch.ones(B) if weights is None else weights  # TorchRL's weighted mean
     priority = (mu_sa - post_mean).abs() + (rho_sa + 0.5 * torch.log(post_var)).abs()
@@ -283,3 +287,26 @@ def test_packed_forward_equals_the_loss_written_out(loss_on, weighted):
     torch.testing.assert_close(td["td_error"], want_priority)
     for a, b in zip(got, want, strict=True):
         torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("rho_bias", [-1e3, 1e3])
+def test_a_diverged_sigma_head_is_clipped_to_the_variance_bounds(rho_bias):
+    """The target's rho driven far past both bounds (sigma = e^1000 or e^-1000): the ADFQ
+    target stays finite and its sigma within [sqrt(var_floor), sqrt(var_ceiling)]."""
+    _, net, loss, _ = _setup(extra=["algo.var_floor=1e-2", "algo.var_ceiling=1e2"])
+    with torch.no_grad():
+        net.head.bias[A:] = rho_bias
+    loss.target_value_network_params.update(loss.value_network_params.clone())
+    out = loss(transition_tensordict(_batch(4)))
+    for key in ("loss_mean", "loss_std", "q_mean", "sigma_mean", "target_mean"):
+        assert torch.isfinite(out[key]), key
+    # A terminal-free batch bootstraps from the clipped beliefs alone: at the ceiling every
+    # sigma is 10, at the floor 0.1 (the posterior variance is floored there too).
+    sigma = float(out["target_sigma_mean"])
+    assert 0.1 - 1e-6 <= sigma <= 10.0 + 1e-5
+    if rho_bias > 0:
+        assert sigma == pytest.approx(0.1, rel=1e-3)
+    else:
+        assert sigma > 5.0
+    with pytest.raises(ValueError, match="var_ceiling"):
+        _setup(extra=["algo.var_floor=1e-2", "algo.var_ceiling=1e-3"])

@@ -78,3 +78,26 @@ def test_nature_cnn_takes_uint8_frames():
     q = net(torch.randint(0, 256, (2, 4, 84, 84), dtype=torch.uint8))
     assert q.shape == (2, 4)
     assert net.body.layers[0].in_features == 64 * 7 * 7
+
+
+def test_attn_same_padding_gives_tensorflows_feature_map():
+    """``net.conv_padding = "same"``: TF's SAME (25 -> 9 -> 5), 5 x 5 x 40 = 1000 features, and
+    the border cells of the map reach the convolutions (VALID drops the last row/column)."""
+    features = 8
+    size = math.prod(ATTN_MAP_SHAPE) + features
+    cfg = load_config(None, ["net.body=attn", "net.hidden=[16]", "net.conv_padding=same"])
+    net = build_network(cfg, _box(size), 12)
+    assert net.body.layers[0].in_features == 40 * 5 * 5 + features
+    maps = net.body.convs(torch.zeros(1, *ATTN_MAP_SHAPE))
+    assert maps.shape == (1, 1000)
+    valid = build_network(load_config(None, ["net.body=attn", "net.hidden=[16]"]), _box(size), 12)
+    assert [k for k in valid.state_dict() if k.startswith("body.convs")][0] == "body.convs.0.weight"
+    corner = torch.zeros(1, *ATTN_MAP_SHAPE)
+    # The far corner cell: VALID's conv1 sees it only in its 8th output column, which conv2's
+    # three windows (0-2, 2-4, 4-6) never read.
+    corner[0, :, -1, -1] = 1.0
+    for body, sees in ((net.body, True), (valid.body, False)):
+        moved = not torch.equal(body.convs(corner), body.convs(torch.zeros_like(corner)))
+        assert moved == sees
+    with pytest.raises(ValueError, match="conv_padding"):
+        load_config(None, ["net.conv_padding=full"])

@@ -13,6 +13,7 @@ from adfq.policies import (
     apex_epsilon,
     egreedy_actions,
     greedy_actions,
+    rho_bounds,
     thompson_actions,
 )
 
@@ -75,3 +76,42 @@ def test_policy_is_seeded_and_checks_inputs():
     p = Policy("egreedy", seed=0, schedule=LinearSchedule(1.0, 0.0, 1.0, 100))
     assert p.epsilon(50) == pytest.approx(0.5)
     assert Policy("egreedy", seed=0, fixed_eps=0.2).epsilon(10**6) == 0.2
+
+
+def test_shared_thompson_draw_is_greedy_while_sigmas_are_equal():
+    """The author's variant: one eps per env for all actions; equal sigmas keep the argmax."""
+    mu = torch.tensor([[0.0, 0.3, 0.1]]).expand(2_000, 3)
+    rho = torch.zeros(2_000, 3)  # sigma = 1 for every action, far above the mean gaps
+    g = torch.Generator().manual_seed(0)
+    assert bool((thompson_actions(mu, rho, g, shared=True) == 1).all())
+    per_action = thompson_actions(mu, rho, torch.Generator().manual_seed(0))
+    assert 0.2 < float((per_action != 1).float().mean()) < 0.8
+
+
+def test_shared_thompson_draw_follows_the_upper_or_lower_envelope():
+    # a0: N(0, 0.1^2), a1: N(-0.1, 1): a1 wins when eps > 0.1 / 0.9, i.e. P = 1 - Phi(1/9).
+    mu = torch.tensor([[0.0, -0.1]]).expand(N, 2)
+    rho = -torch.log(torch.tensor([[0.1, 1.0]])).expand(N, 2)
+    freq = float(
+        thompson_actions(mu, rho, torch.Generator().manual_seed(3), shared=True).float().mean()
+    )
+    expected = 1 - 0.5 * (1 + math.erf((1 / 9) / math.sqrt(2)))
+    assert abs(freq - expected) < 4 * math.sqrt(expected * (1 - expected) / N)
+
+
+def test_thompson_rho_bounds_clip_sigma_to_the_variance_floor():
+    low, high = rho_bounds(0.1, 1e4)
+    assert (low, high) == pytest.approx((-0.5 * math.log(1e4), -0.5 * math.log(0.1)))
+    # sigma = exp(-1000) = 0 unclipped (greedy); at the floor sigma = sqrt(0.1) for both
+    # actions, so a0 wins when N(0, 0.2) exceeds the gap 0.3: P = 1 - Phi(0.3 / sqrt(0.2)).
+    mu = torch.tensor([[0.0, 0.3]]).expand(N, 2)
+    certain = torch.full((N, 2), 1e3)
+    assert bool((thompson_actions(mu, certain) == 1).all())
+    g = torch.Generator().manual_seed(0)
+    freq = float((thompson_actions(mu, certain, g, rho_bounds=(low, high)) == 0).float().mean())
+    expected = 1 - 0.5 * (1 + math.erf(0.3 / math.sqrt(0.2) / math.sqrt(2)))
+    assert abs(freq - expected) < 4 * math.sqrt(expected * (1 - expected) / N)
+    policy = Policy("thompson", seed=0, thompson_draw="shared", rho_bounds=(low, high))
+    assert policy((mu, -certain), 0).shape == (N,)  # sigma = exp(1000) clipped to 100
+    with pytest.raises(ValueError, match="thompson_draw"):
+        Policy("thompson", seed=0, thompson_draw="both")

@@ -15,7 +15,7 @@ from adfq.batches import transition_rows
 from adfq.config import ReplayConfig, load_config
 from services.actor.core import ActorCore
 from services.evaluator.core import EvaluatorCore
-from services.learner.core import LearnerCore
+from services.learner.core import LearnerCore, TrainingDiverged
 from services.plumbing import wire
 from services.replay.core import ReplayCore
 
@@ -257,6 +257,27 @@ def test_learner_checkpoint_resume_continues_exactly(tmp_path, kind):
     wrong = _cfg("algo.kind=double_dqn")
     with pytest.raises(ValueError, match="checkpoint of"):
         LearnerCore(wrong, actor.observation_space, actor.num_actions).restore(path)
+
+
+@pytest.mark.parametrize("kind", ["adfq", "dqn"])
+def test_a_non_finite_loss_names_the_update_and_the_keys_and_is_not_applied(kind):
+    cfg = _cfg(f"algo.kind={kind}")
+    actor = ActorCore(cfg, 0, incarnation=0)
+    learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
+    replay = ReplayCore(cfg.replay, seed=0)
+    for _ in range(40):
+        replay.add(actor.step_envs())
+    learner.update(replay.sample(16)[0])
+    batch = replay.sample(16)[0]
+    batch["next", "reward"][0] = float("nan")
+    before = {k: v.clone() for k, v in learner.state_dict().items()}
+    with pytest.raises(TrainingDiverged, match=r"learner update 1 .*learner\.lr") as err:
+        learner.update(batch)
+    assert isinstance(err.value, FloatingPointError) and err.value.step == 1
+    assert ("algo.noise_var" in str(err.value)) == (kind == "adfq")
+    assert learner.step == 1
+    for key, value in learner.state_dict().items():
+        assert torch.equal(value, before[key]), key
 
 
 # ---- evaluator -------------------------------------------------------------------------------

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from envs.tracking.gridmap import GridMap
-from envs.tracking.visitmap import VisitMap
+from envs.tracking.visitmap import PATCH_CENTRES, VisitMap, patch_centres
 
 
 def _map():
@@ -52,3 +53,21 @@ def test_outside_is_occupied_and_visits_show():
     assert vm.values[40, 75] == np.float64(0.7)
     vm.reset()
     assert not vm.values.any()
+
+
+def test_side_patches_ahead_move_forward_by_side_ahead():
+    """``patch_centres(5)``: left/right patches at forward [0, 10] m, as the author samples."""
+    gm = _map()
+    assert np.array_equal(patch_centres(0.0), PATCH_CENTRES)
+    centres = patch_centres(5.0)
+    assert centres[1].tolist() == [5.0, 10.0] and centres[2].tolist() == [5.0, -10.0]
+    assert np.array_equal(centres[[0, 3, 4]], PATCH_CENTRES[[0, 3, 4]])
+    # The side patches 5 m ahead sample exactly the points the default ones sample from a pose
+    # 5 m further along the heading (facing +y beside the wall, which both must see).
+    pose = np.array([22.2, 20.2, math.pi / 2])
+    moved = pose + np.array([0.0, 5.0, 0.0])
+    ahead = VisitMap(gm, centres).patches(pose)[1:3]
+    assert np.array_equal(ahead, VisitMap(gm).patches(moved)[1:3])
+    assert (ahead[1] == 1.0).any() and not np.array_equal(ahead, VisitMap(gm).patches(pose)[1:3])
+    with pytest.raises(ValueError, match="centres"):
+        VisitMap(gm, centres[:3])
