@@ -38,6 +38,8 @@ from adfq.config import RunConfig, derive_seed
 __all__ = [
     "DEFAULT",
     "EVAL_SEED",
+    "REPORT_BASE_SEED",
+    "SELECTION_BASE_SEED",
     "EvalContext",
     "EvalProtocol",
     "EvaluationStopped",
@@ -50,6 +52,11 @@ __all__ = [
 
 EVAL_SEED = 0
 """Root of every protocol seed: the same episodes for every run, whatever its own seed."""
+REPORT_BASE_SEED = 0
+"""Tracking episode sets of the reported tables (``adfq-train evaluate``, ``reproduce``)."""
+SELECTION_BASE_SEED = 1
+"""Tracking episode sets of the live evaluator, which picks a run's best version: other
+episodes than the reported ones, so the selection does not flatter the reported figures."""
 THESIS_EPS = 0.05
 """Evaluation epsilon of sections 4.4 (semi-greedy) and 5.4.1 (CartPole)."""
 
@@ -83,6 +90,8 @@ class EvalContext:
         episodes: episodes per set instead of the config's (``adfq-train evaluate
             --episodes``); None: ``evaluator.episodes`` / ``evaluator.protocol_episodes``.
         should_stop: polled between episodes; True raises :class:`EvaluationStopped`.
+        base_seed: the tracking sets' ``base_seed`` (:data:`SELECTION_BASE_SEED` live,
+            :data:`REPORT_BASE_SEED` for the reported tables).
     """
 
     cfg: RunConfig
@@ -90,6 +99,7 @@ class EvalContext:
     make_env: Callable[..., Any] | None = None
     episodes: int | None = None
     should_stop: Callable[[], bool] = field(default=lambda: False)
+    base_seed: int = SELECTION_BASE_SEED
 
     def __post_init__(self) -> None:
         if self.make_env is None:
@@ -120,12 +130,16 @@ class EvalProtocol:
         baselines: name -> ``factory(budget_s) -> PolicyFactory`` of reference policies that
             can play the identical episodes (``evaluate --against``); ``budget_s`` is the
             baseline's time per decision/plan in seconds.
+        report: the thesis's full protocol, what ``adfq-train evaluate`` plays (None: ``run``).
+        report_episodes: its episodes per set when none are asked for (None: the config's).
     """
 
     name: str
     headline: str
     run: Callable[[EvalContext], Result]
     baselines: Mapping[str, Callable[[float], PolicyFactory]] = field(default_factory=dict)
+    report: Callable[[EvalContext], Result] | None = None
+    report_episodes: int | None = None
 
 
 def default_make_env(cfg: RunConfig) -> Callable[..., Any]:
@@ -243,22 +257,24 @@ TRACKING_METRICS = {
 """Per-episode metric of ``envs.tracking.evaluation`` -> its name in the results."""
 
 
-def tracking_sets(q: float, v_max: float, num_targets: int, episodes: int) -> list[Any]:
+def tracking_sets(
+    q: float, v_max: float, num_targets: int, episodes: int, base_seed: int = SELECTION_BASE_SEED
+) -> list[Any]:
     """The chapter-7 sets of a live evaluation, each relabelled with its result prefix.
 
     One target: in-sight at the run's ``q`` and ``v_max`` (prefix ``insight``), navigation
     and discovery on training and unseen maps (``navigation``, ``navigation_unseen``,
     ``discovery``, ``discovery_unseen``). Two targets: the three two-target sets of section
-    7.4.6 (``two_target_q<q>``). Seeds stay those of ``protocol_sets``.
+    7.4.6 (``two_target_q<q>``). Seeds are those of ``protocol_sets(base_seed=base_seed)``.
     """
     from envs.tracking.evaluation import protocol_sets
 
     if num_targets >= 2:
         return [
             replace(s, label=f"two_target_q{s.value:g}")
-            for s in protocol_sets(episodes=episodes, protocols=("two-target",))
+            for s in protocol_sets(episodes, base_seed, protocols=("two-target",))
         ]
-    chosen = protocol_sets(episodes=episodes, protocols=("in-sight", "navigation", "discovery"))
+    chosen = protocol_sets(episodes, base_seed, protocols=("in-sight", "navigation", "discovery"))
     template = chosen[0]  # the in-sight set at q = 0.02: its map, ranges and seeds
     insight = replace(
         template,
@@ -279,8 +295,6 @@ def _tracking(ctx: EvalContext) -> Result:
     """Chapter 7: returns on the training distribution, then J-bar, eta, discovery rate and
     collision attempts (each with its SD) of every set of :func:`tracking_sets`;
     ``protocol_J_bar`` is the mean J-bar over all of their episodes (the headline)."""
-    from envs.tracking.evaluation import run_episode
-
     ev = ctx.cfg.evaluator
     out = return_episodes(ctx, ev.eps, ctx.episodes or ev.episodes)
     per_set = ctx.episodes or ev.protocol_episodes
@@ -290,8 +304,37 @@ def _tracking(ctx: EvalContext) -> Result:
     u = probe.unwrapped
     q, v_max, n = float(u.q), float(u.v_max), int(u.num_targets)
     probe.close()
+    out.update(_play_sets(ctx, tracking_sets(q, v_max, n, per_set, ctx.base_seed), n))
+    out["protocol_episodes"] = per_set
+    return out
+
+
+def _tracking_report(ctx: EvalContext) -> Result:
+    """Sections 7.4.3-7.4.6 in full: every set of ``protocol_sets`` (the in-sight grids over q
+    and v_max, navigation and discovery on training and unseen maps; the two-target sets for
+    N = 2), ``ctx.episodes`` episodes each on ``ctx.base_seed``'s seeds, labelled as the
+    thesis's tables (``navigation/train_discovery``, ``in-sight/q=0.02_J_bar``, ...)."""
+    from envs.tracking.evaluation import protocol_sets
+
+    probe = ctx.env()
+    n = int(probe.unwrapped.num_targets)
+    probe.close()
+    wanted = ("two-target",) if n >= 2 else ("in-sight", "navigation", "discovery")
+    per_set = ctx.episodes or ctx.cfg.evaluator.protocol_episodes or 10
+    out: Result = _play_sets(ctx, protocol_sets(per_set, ctx.base_seed, protocols=wanted), n)
+    out["protocol_episodes"] = per_set
+    out["base_seed"] = ctx.base_seed
+    return out
+
+
+def _play_sets(ctx: EvalContext, sets: list[Any], num_targets: int) -> Result:
+    """Each set's metrics (mean and SD over its episodes) and ``protocol_J_bar`` over all."""
+    from envs.tracking.evaluation import run_episode
+
+    ev = ctx.cfg.evaluator
+    out: Result = {}
     all_j: list[float] = []
-    for es in tracking_sets(q, v_max, n, per_set):
+    for es in sets:
         env = ctx.env(**es.env_kwargs)
         policy = ctx.make_policy(ev.eps, derive_seed(EVAL_SEED, "tracking", es.label))
         rows = []
@@ -302,7 +345,7 @@ def _tracking(ctx: EvalContext) -> Result:
         finally:
             env.close()
         metrics = dict(TRACKING_METRICS)
-        if n >= 2:
+        if num_targets >= 2:
             metrics.update(sd_J_bar="sd_J_bar", target_distance="target_distance")
         for key, name in metrics.items():
             mean, sd = _mean_sd([r[key] for r in rows])
@@ -310,7 +353,6 @@ def _tracking(ctx: EvalContext) -> Result:
             out[f"{es.label}_{name}_sd"] = sd
         all_j += [r["J_bar"] for r in rows]
     out["protocol_J_bar"], out["protocol_J_bar_sd"] = _mean_sd(all_j)
-    out["protocol_episodes"] = per_set
     return out
 
 
@@ -327,6 +369,13 @@ def _planner(budget_s: float) -> PolicyFactory:
     from envs.tracking.planner import SearchPlanner
 
     return lambda eps, seed: SearchPlanner(time_budget=budget_s)
+
+
+def _random(budget_s: float) -> PolicyFactory:
+    """Uniformly random actions (the chance level of every rate); ``budget_s`` is unused."""
+    from envs.tracking.planner import RandomPolicy
+
+    return lambda eps, seed: RandomPolicy(seed)
 
 
 # ---- registry --------------------------------------------------------------------------------
@@ -365,14 +414,23 @@ def lookup(env_id: str) -> EvalProtocol:
     return _PROTOCOLS[max(hits, key=len)] if hits else DEFAULT
 
 
-def run_protocol(protocol: EvalProtocol, ctx: EvalContext) -> dict[str, Any]:
-    """``protocol.run(ctx)`` plus ``protocol`` (its name) and ``headline`` (the ranking key)."""
-    results = protocol.run(ctx)
+def run_protocol(protocol: EvalProtocol, ctx: EvalContext, report: bool = False) -> dict[str, Any]:
+    """``protocol.run(ctx)`` (``protocol.report`` with ``report`` where it has one) plus
+    ``protocol`` (its name) and ``headline`` (the ranking key)."""
+    play = protocol.report if report and protocol.report is not None else protocol.run
+    results = play(ctx)
     headline = protocol.headline if results.get(protocol.headline) is not None else "return_mean"
     return {"protocol": protocol.name, "headline": headline, **results}
 
 
-TRACKING = EvalProtocol("tracking", "protocol_J_bar", _tracking, {"planner": _planner})
+TRACKING = EvalProtocol(
+    "tracking",
+    "protocol_J_bar",
+    _tracking,
+    {"planner": _planner, "random": _random},
+    report=_tracking_report,
+    report_episodes=10,
+)
 CARTPOLE = EvalProtocol("cartpole", "return_mean", _cartpole)
 ATARI = EvalProtocol("atari", "return_mean", _returns)
 TABULAR = EvalProtocol("tabular", "return_mean", _tabular)

@@ -27,7 +27,13 @@ import gymnasium as gym
 import torch
 
 from adfq.config import RunConfig
-from envs.protocols import EvalContext, EvalProtocol, lookup, run_protocol
+from envs.protocols import (
+    SELECTION_BASE_SEED,
+    EvalContext,
+    EvalProtocol,
+    lookup,
+    run_protocol,
+)
 from services.evaluator.policy import NetworkPolicy, build_eval_network
 
 __all__ = ["EvalSchedule", "EvaluatorCore"]
@@ -101,7 +107,10 @@ class EvaluatorCore:
         self.net = build_eval_network(cfg, self.env.observation_space, self.num_actions)
 
     def context(
-        self, episodes: int | None = None, should_stop: Callable[[], bool] | None = None
+        self,
+        episodes: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        base_seed: int = SELECTION_BASE_SEED,
     ) -> EvalContext:
         """The protocol context of the network as it is loaded now."""
         return EvalContext(
@@ -110,6 +119,7 @@ class EvaluatorCore:
             self.make_env,
             episodes,
             should_stop or (lambda: False),
+            base_seed,
         )
 
     def evaluate(
@@ -119,6 +129,9 @@ class EvaluatorCore:
         step: int | None = None,
         episodes: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        *,
+        report: bool = False,
+        base_seed: int = SELECTION_BASE_SEED,
     ) -> dict[str, Any]:
         """Run the protocol with these weights.
 
@@ -128,6 +141,9 @@ class EvaluatorCore:
             step: the run's env step (echoed in the result).
             episodes: episodes per set instead of the config's.
             should_stop: polled between episodes (``envs.protocols.EvaluationStopped``).
+            report: play the protocol's full thesis report instead of its live sets.
+            base_seed: the tracking sets' seeds (the live default selects the best version
+                on other episodes than the reported tables' ``REPORT_BASE_SEED``).
 
         Returns:
             ``version``, ``step``, ``protocol``, ``headline`` and the protocol's scalars
@@ -138,5 +154,6 @@ class EvaluatorCore:
             RuntimeError: weights that do not fit the network.
         """
         self.net.load_state_dict(state_dict)
-        results = run_protocol(self.protocol, self.context(episodes, should_stop))
+        ctx = self.context(episodes, should_stop, base_seed)
+        results = run_protocol(self.protocol, ctx, report)
         return {"version": version, "step": step, **results}

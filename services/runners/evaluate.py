@@ -2,9 +2,10 @@
 
 ``--checkpoint best`` (``checkpoints/best.safetensors``, the evaluator's best version),
 ``latest`` (the learner's ``checkpoints/learner.safetensors``) or a path to either kind. The
-protocol is the env family's (``envs.protocols``), with the same seeded episodes as every
-live evaluation, so the numbers are those the run's curves show. ``--against planner`` plays
-the identical episodes with the protocol's search-planner baseline (tracking only).
+protocol is the env family's full report (``envs.protocols``; for tracking every chapter-7 set,
+10 episodes each, on the reported tables' seeds, not the live evaluator's, which pick the best
+version). ``--against planner`` / ``--against random`` (repeatable) play the identical
+episodes with the protocol's baselines, one column each (tracking only).
 
 Prints a table and writes ``evaluation-<checkpoint>.json`` and ``.md`` into the run folder.
 Bad input (no run folder, no config, no checkpoint, a baseline the protocol lacks) is one
@@ -108,18 +109,21 @@ def _print_table(title: str, columns: dict[str, dict[str, Any]]) -> None:
 def evaluate_run(
     run_dir: Path,
     checkpoint: str = "best",
-    against: str | None = None,
+    against: list[str] | None = None,
     episodes: int | None = None,
     planner_budget: float = 0.5,
+    base_seed: int | None = None,
 ) -> dict[str, Any]:
-    """Evaluate a run folder's checkpoint with its protocol (and a baseline).
+    """Evaluate a run folder's checkpoint with its protocol's full report (and baselines).
 
     Args:
         run_dir: the run folder (with ``config.toml``).
         checkpoint: ``best``, ``latest`` or a path.
-        against: a baseline of the protocol (``planner``) or None.
-        episodes: episodes per set instead of the config's.
-        planner_budget: the baseline's seconds per plan.
+        against: baselines of the protocol (``planner``, ``random``), each a column.
+        episodes: episodes per set (default: the protocol's report count, 10 for tracking).
+        planner_budget: the planner's seconds per plan.
+        base_seed: the tracking sets' seeds (None: ``envs.protocols.REPORT_BASE_SEED``, the
+            reported tables' episodes).
 
     Returns:
         The record written to ``evaluation-<checkpoint>.json``.
@@ -131,7 +135,9 @@ def evaluate_run(
     from pydantic import ValidationError
 
     from adfq.config import format_validation_error, load_config
-    from envs.protocols import EvalContext, lookup, run_protocol
+    from envs.protocols import REPORT_BASE_SEED, EvalContext, lookup, run_protocol
+
+    base_seed = REPORT_BASE_SEED if base_seed is None else base_seed
 
     saved = RunDir(run_dir).config
     if not run_dir.is_dir():
@@ -145,12 +151,15 @@ def evaluate_run(
     except ValueError as err:
         raise _fail(f"{saved}: {err}") from err
     protocol = lookup(cfg.env.id)
-    if against is not None and against not in protocol.baselines:
-        have = ", ".join(protocol.baselines) or "none"
-        raise _fail(
-            f"--against {against}: the {protocol.name} protocol of {cfg.env.id} has no such "
-            f"baseline (it has: {have}; the planner plays tracking runs only)"
-        )
+    against = list(dict.fromkeys(against or []))
+    for name in against:
+        if name not in protocol.baselines:
+            have = ", ".join(protocol.baselines) or "none"
+            raise _fail(
+                f"--against {name}: the {protocol.name} protocol of {cfg.env.id} has no such "
+                f"baseline (it has: {have}; planner and random play tracking runs only)"
+            )
+    episodes = episodes or protocol.report_episodes
     path, label = _checkpoint_file(run_dir, checkpoint)
     try:
         weights, meta = _load_weights(path)
@@ -171,15 +180,17 @@ def evaluate_run(
         raise _fail(f"env {cfg.env.id}: does not build ({type(err).__name__}: {err})") from err
     cpu = time.process_time()
     try:
-        result = core.evaluate(weights, meta.get("version", -1), step, episodes)
+        result = core.evaluate(
+            weights, meta.get("version", -1), step, episodes, report=True, base_seed=base_seed
+        )
     except RuntimeError as err:
         raise _fail(f"--checkpoint {checkpoint}: weights do not fit the run's network") from err
     cpu_s = time.process_time() - cpu
     columns = {label: result}
-    if against is not None:
-        factory = protocol.baselines[against](planner_budget)
-        ctx = EvalContext(cfg, factory, core.make_env, episodes)
-        columns[against] = run_protocol(protocol, ctx)
+    for name in against:
+        factory = protocol.baselines[name](planner_budget)
+        ctx = EvalContext(cfg, factory, core.make_env, episodes, base_seed=base_seed)
+        columns[name] = run_protocol(protocol, ctx, report=True)
     record = {
         "run_dir": str(run_dir),
         "env": cfg.env.id,
@@ -189,15 +200,22 @@ def evaluate_run(
         "version": meta.get("version"),
         "step": step,
         "episodes": episodes,
+        "base_seed": base_seed,
         "cpu_s": round(cpu_s, 3),
         "results": columns,
     }
-    if against == "planner":
+    if "planner" in against:
         record["planner_budget_s"] = planner_budget
+    per_set = result.get("protocol_episodes", episodes)
+    seeds = (
+        f"; {per_set} episodes per set, seeds of protocol_sets(base_seed={base_seed})"
+        if protocol.report is not None
+        else ""
+    )
     title = (
         f"{cfg.name}: {protocol.name} protocol, {label} checkpoint (version "
         f"{meta.get('version', '-')}, env step {step if step is not None else '-'}), headline "
-        f"{result['headline']}"
+        f"{result['headline']}{seeds}"
     )
     out_json, out_md = RunDir(run_dir).evaluation(label), RunDir(run_dir).evaluation(label, ".md")
     out_json.write_text(json.dumps(record, indent=1))
@@ -213,16 +231,29 @@ def command(
         str, typer.Option("--checkpoint", help="best, latest or a checkpoint file")
     ] = "best",
     against: Annotated[
-        str | None,
-        typer.Option("--against", help="also play the episodes with a baseline: planner"),
+        list[str] | None,
+        typer.Option(
+            "--against", help="also play the episodes with a baseline (planner, random); repeat"
+        ),
     ] = None,
     episodes: Annotated[
         int | None,
-        typer.Option("--episodes", min=1, help="episodes per set (default: the run's config)"),
+        typer.Option(
+            "--episodes", min=1, help="episodes per set (default: the thesis's 10 for tracking)"
+        ),
     ] = None,
     planner_budget: Annotated[
         float, typer.Option("--planner-budget", min=0.001, help="planner seconds per plan")
     ] = 0.5,
+    base_seed: Annotated[
+        int | None,
+        typer.Option(
+            "--base-seed",
+            min=0,
+            help="tracking: episode sets of protocol_sets(base_seed) (default 0, the reported "
+            "tables'; the live evaluator selects the best version on base_seed 1)",
+        ),
+    ] = None,
 ) -> None:
-    """Run the evaluator's protocol on a run's checkpoint; print and save the scores."""
-    evaluate_run(run_dir, checkpoint, against, episodes, planner_budget)
+    """Run the thesis's protocol on a run's checkpoint; print and save the scores."""
+    evaluate_run(run_dir, checkpoint, against, episodes, planner_budget, base_seed)

@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from adfq.config import dump_toml, load_config
+from envs.protocols import REPORT_BASE_SEED, SELECTION_BASE_SEED
 from services.cli import app
 from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvaluatorCore
@@ -106,17 +107,34 @@ def test_bad_input_is_one_line_and_exit_2(cartpole_run, tmp_path, args, message)
     assert len(lines) == 1 and lines[0].startswith("evaluate: ") and message in lines[0]
 
 
-def test_against_planner_plays_the_same_tracking_episodes(tmp_path):
+def test_against_planner_and_random_play_the_thesis_sets_on_the_reported_seeds(tmp_path):
     cfg = load_config(None, ["name=evaltrack"], base="attn")
     _run_folder(tmp_path / "attn", cfg)
     argv = ["evaluate", "--run-dir", str(tmp_path / "attn"), "--checkpoint", "latest"]
-    argv += ["--episodes", "1", "--against", "planner", "--planner-budget", "0.01"]
+    argv += ["--episodes", "1", "--against", "planner", "--against", "random"]
+    argv += ["--planner-budget", "0.01"]
     result = CliRunner().invoke(app, argv)
     assert result.exit_code == 0, result.output
     record = json.loads((tmp_path / "attn" / "evaluation-latest.json").read_text())
-    learner, planner = record["results"]["latest"], record["results"]["planner"]
+    columns = record["results"]
+    assert set(columns) == {"latest", "planner", "random"}
     assert record["protocol"] == "tracking" and record["planner_budget_s"] == 0.01
-    keys = [k for k in learner if k.endswith("_J_bar")]
-    assert len(keys) == 6 and set(keys) <= set(planner)  # 5 sets + the overall mean
-    assert planner["protocol_episodes"] == learner["protocol_episodes"] == 1
-    assert "planner" in (tmp_path / "attn" / "evaluation-latest.md").read_text()
+    assert record["base_seed"] == REPORT_BASE_SEED != SELECTION_BASE_SEED
+    # Every chapter-7 single-target set (5 + 5 in-sight, navigation and discovery on both
+    # map libraries) and the overall mean, in every column.
+    keys = [k for k in columns["latest"] if k.endswith("_J_bar")]
+    assert len(keys) == 15 and "navigation/unseen_J_bar" in keys and "in-sight/q=0.02_J_bar" in keys
+    assert all(set(keys) <= set(c) for c in columns.values())
+    assert {c["protocol_episodes"] for c in columns.values()} == {1}
+    text = (tmp_path / "attn" / "evaluation-latest.md").read_text()
+    assert "planner" in text and "random" in text
+    assert "1 episodes per set, seeds of protocol_sets(base_seed=0)" in text
+
+
+def test_the_live_evaluator_selects_on_other_episodes_than_the_reported_tables():
+    from envs.protocols import tracking_sets
+    from envs.tracking.evaluation import protocol_sets
+
+    live = {seed for s in tracking_sets(0.5, 3.5, 1, 10) for seed in s.seeds}
+    reported = {seed for s in protocol_sets(10, REPORT_BASE_SEED) for seed in s.seeds}
+    assert len(live) == 50 and not live & reported
