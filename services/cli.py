@@ -277,6 +277,7 @@ _add_service_command(
 _add_service_command("learner", "Run the learner: sample, update, publish weights, checkpoint.")
 _add_service_command("evaluator", "Run the evaluator: evaluation episodes on the latest weights.")
 app.command("evaluate")(importlib.import_module("services.runners.evaluate").command)
+app.command("sweep")(importlib.import_module("services.runners.sweep").command)
 
 
 @app.command()
@@ -393,8 +394,14 @@ def render_episode(
         str, typer.Option("--policy", help="planner, greedy or random (ignored with --run-dir)")
     ] = "planner",
     run_dir: Annotated[
-        Path | None, typer.Option("--run-dir", help="render the learner checkpoint of this run")
+        Path | None, typer.Option("--run-dir", help="render a checkpoint of this run")
     ] = None,
+    checkpoint: Annotated[
+        str,
+        typer.Option(
+            "--checkpoint", help="with --run-dir: best (the selected model), latest or a file"
+        ),
+    ] = "best",
     seed: Annotated[int, typer.Option("--seed", help="episode seed")] = 0,
     every: Annotated[int, typer.Option("--every", min=1, help="keep every k-th frame")] = 1,
 ) -> None:
@@ -403,7 +410,7 @@ def render_episode(
 
     chosen: object = policy
     if run_dir is not None:
-        chosen, env = _saved_policy(run_dir)
+        chosen, env = _saved_policy(run_dir, checkpoint)
     try:
         result = write(out, env, chosen, seed=seed, every=every)
     except ValueError as err:
@@ -412,28 +419,34 @@ def render_episode(
     typer.echo(f"wrote {len(result['frames'])} frames and {result['gif']}")
 
 
-def _saved_policy(run_dir: Path):
-    """(greedy policy of the run's learner checkpoint, the run's env id)."""
+def _saved_policy(run_dir: Path, checkpoint: str):
+    """(greedy policy of the run's checkpoint, the run's env id)."""
     import gymnasium
-    from safetensors.torch import load_file
 
     import envs  # noqa: F401
-    from reproduce.tracking import NetworkPolicy
-    from services.plumbing.rundir import RunDir
+    from services.evaluator.policy import NetworkPolicy, build_eval_network
+    from services.runners.evaluate import checkpoint_file, load_weights
 
     cfg = _load(None, None, run_dir)
     if not cfg.env.id.startswith(("adfq/ATTN", "adfq/TargetTracking")):
         typer.echo(f"--run-dir: render-episode draws tracking runs; this run is {cfg.env.id}")
         raise typer.Exit(2)
-    path = RunDir(run_dir).checkpoint
+    path, _ = checkpoint_file(run_dir, checkpoint)
+    if checkpoint == "best" and not path.exists():
+        latest, _ = checkpoint_file(run_dir, "latest")
+        if latest.exists():
+            typer.echo("render-episode: no best checkpoint yet (no evaluation); drawing latest")
+            path = latest
     if not path.exists():
-        typer.echo(f"--run-dir: no learner checkpoint at {path}", err=True)
+        typer.echo(f"--run-dir: no {checkpoint} checkpoint at {path}", err=True)
         raise typer.Exit(2)
-    weights = {k[4:]: v for k, v in load_file(str(path)).items() if k.startswith("net.")}
+    weights, _ = load_weights(path)
     probe = gymnasium.make(cfg.env.id, **cfg.env.kwargs)
-    policy = NetworkPolicy(cfg, weights, probe.observation_space)
+    space, num_actions = probe.observation_space, int(probe.action_space.n)
     probe.close()
-    return policy, cfg.env.id
+    net = build_eval_network(cfg, space, num_actions)
+    net.load_state_dict(weights)
+    return NetworkPolicy(net), cfg.env.id
 
 
 @app.command()

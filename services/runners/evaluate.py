@@ -24,7 +24,7 @@ import typer
 
 from services.plumbing.rundir import RunDir
 
-__all__ = ["command", "evaluate_run", "format_table"]
+__all__ = ["checkpoint_file", "command", "evaluate_run", "format_table", "load_weights"]
 
 HIDDEN = {"protocol", "headline", "version", "step"}
 """Result fields shown in the header rather than as table rows."""
@@ -35,7 +35,7 @@ def _fail(message: str) -> typer.Exit:
     return typer.Exit(2)
 
 
-def _checkpoint_file(run_dir: Path, checkpoint: str) -> tuple[Path, str]:
+def checkpoint_file(run_dir: Path, checkpoint: str) -> tuple[Path, str]:
     """(file, label) of ``--checkpoint``."""
     if checkpoint == "best":
         return RunDir(run_dir).best, "best"
@@ -45,7 +45,7 @@ def _checkpoint_file(run_dir: Path, checkpoint: str) -> tuple[Path, str]:
     return path, path.stem
 
 
-def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+def load_weights(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """(network weights, checkpoint metadata) of a learner or best checkpoint (or the previous
     copy beside it when the latest does not load)."""
     import logging
@@ -160,9 +160,9 @@ def evaluate_run(
                 f"baseline (it has: {have}; planner and random play tracking runs only)"
             )
     episodes = episodes or protocol.report_episodes
-    path, label = _checkpoint_file(run_dir, checkpoint)
+    path, label = checkpoint_file(run_dir, checkpoint)
     try:
-        weights, meta = _load_weights(path)
+        weights, meta = load_weights(path)
     except FileNotFoundError as err:
         raise _fail(f"--checkpoint {checkpoint}: no checkpoint at {path}") from err
     except Exception as err:  # a damaged or foreign file: say which and why, in one line

@@ -138,3 +138,27 @@ def test_the_live_evaluator_selects_on_other_episodes_than_the_reported_tables()
     live = {seed for s in tracking_sets(0.5, 3.5, 1, 10) for seed in s.seeds}
     reported = {seed for s in protocol_sets(10, REPORT_BASE_SEED) for seed in s.seeds}
     assert len(live) == 50 and not live & reported
+
+
+def test_render_episode_draws_the_selected_model_and_says_when_there_is_none(tmp_path):
+    cfg = load_config(None, ["name=rendertrack", "env.kwargs.episode_len=10"], base="attn")
+    run_dir = tmp_path / "attn"
+    weights = _run_folder(run_dir, cfg)
+    argv = [
+        "render-episode",
+        "--run-dir",
+        str(run_dir),
+        "--every",
+        "50",
+        "--out",
+        str(tmp_path / "a"),
+    ]
+    first = CliRunner().invoke(app, argv)
+    assert first.exit_code == 0, first.output
+    assert "no best checkpoint yet" in first.output
+    result = {"version": 3, "step": 10, "headline": "protocol_J_bar", "protocol_J_bar": 0.5}
+    assert BestCheckpoint(RunDir(run_dir).best, logging.getLogger("test")).offer(result, weights)
+    argv[-1] = str(tmp_path / "b")
+    second = CliRunner().invoke(app, argv)
+    assert second.exit_code == 0 and "no best checkpoint" not in second.output, second.output
+    assert (tmp_path / "b" / "episode.gif").stat().st_size > 0
