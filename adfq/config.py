@@ -427,7 +427,8 @@ class RunConfig(_Model):
 
 def _cartpole(stochastic: bool) -> dict[str, Any]:
     # Thesis 5.4.1 / appendix E.2 with the author's run_mlp.py where the thesis is silent
-    # (specs/reference-settings.md): mu0 = 1, sigma0 = 30, varth 1e-5, epsilon to 0.02.
+    # (docs/reproducing.md, "The author's settings"): mu0 = 1, sigma0 = 30, varth 1e-5,
+    # epsilon to 0.02.
     return {
         "name": "cartpole" if stochastic else "cartpole-det",
         "env": {"id": "adfq/StochasticCartPole-v0" if stochastic else "adfq/CartPole-v0"},
@@ -509,8 +510,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     # Thesis 7.3-7.4: the ATTN network (2 convs over a 25x25x5 map, 3 x 512), Thompson
     # sampling, gamma 0.99, one update per env step, 30 000 steps; the rest from the author's
-    # run_tracking.py (specs/reference-settings.md): prioritized replay (alpha 0.6) of 5 000,
-    # warm-up 500, batch 32, target every 500, lr 1e-3, mu0 = 1, sigma0 = 10, sigma_w^2 = 1.
+    # run_tracking.py (docs/reproducing.md, "The author's settings"): prioritized replay
+    # (alpha 0.6) of 5 000, warm-up 500, batch 32, target every 500, lr 1e-3, mu0 = 1,
+    # sigma0 = 10, sigma_w^2 = 1.
     # One deviation, measured: a variance floor of 0.1 instead of the author's 1e-10. With
     # 1e-10 sigma collapses to ~1e-3 within 7 % of the run, Thompson sampling turns greedy and
     # the mean update freezes (weight sigma^2 / (sigma^2 + sigma_w^2) ~ 1e-6); with 0.1 it

@@ -2,45 +2,36 @@
 
 Measured side by side in one run, for B in {1, 64, 1024, 4096} transitions and A in {2, 12, 18}
 next actions, on the same random beliefs (variances 1e-4 ... 1e2, 5 % terminal):
-- `before`: `adfq_update` as it was before issue 10 (bench/_adfq_update_before.py, one
-  [B, A, A-1] pass over the whole batch);
-- `after`: `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows, a
-  closed form for two actions, the arithmetic in numpy);
+- `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows, a closed form for
+  two actions, the arithmetic in numpy);
 - the DQN target r + gamma * max_b mu(s', b) on the same batch, the cost floor of any
   Q-learning-style target.
-Both ADFQ versions are checked to agree on every shape first, to `AGREE_RTOL` relative (the
-last bits differ: numpy's log and exp are not torch's); the largest difference is printed.
+(The unbatched implementation this replaced is measured in docs/benchmarks.md; it lives in
+git history, not in the tree.)
 
 Timing: the calling thread's CPU time (`time.thread_time`), so that other processes on a shared
-machine slow the figures less than wall time would; rounds of before and after alternate and
-the best round of each counts. Prints transitions per second, ns per transition and the ratios
-in a rich table; `cost vs B=64` is after's ns per transition over its own at B = 64, same A.
+machine slow the figures less than wall time would; rounds of the two alternate and the best
+round of each counts. Prints transitions per second, ns per transition and the ratio in a rich
+table; `cost vs B=64` is ADFQ's ns per transition over its own at B = 64, same A.
 Run: `deploy/venv-run python bench/adfq_update.py [--threads N] [--min-time S]`.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import torch
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _adfq_update_before import adfq_update as adfq_update_before  # noqa: E402
-
-from adfq.core import adfq_update  # noqa: E402
+from adfq.core import adfq_update
 
 BATCHES = (1, 64, 1024, 4096)
 ACTIONS = (2, 12, 18)
 GAMMA = 0.99
 ROUNDS = 5
-AGREE_RTOL = 1e-9
 
 
 def _inputs(batch: int, actions: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -79,7 +70,7 @@ def _rates(fns: list[Callable[[], object]], transitions: int, min_time: float) -
 
 
 def main() -> None:
-    """Parse options, check and measure every shape, print the table."""
+    """Parse options, measure every shape, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--min-time", type=float, default=0.5, help="CPU seconds per measurement")
@@ -88,26 +79,14 @@ def main() -> None:
     gen = torch.Generator().manual_seed(0)
 
     table = Table(title=f"adfq_update throughput (CPU time, float64, {args.threads} thread(s))")
-    for col in ("B", "A", "before tr/s", "after tr/s", "after / before", "after ns/tr"):
+    for col in ("B", "A", "ADFQ tr/s", "ADFQ ns/tr", "cost vs B=64", "DQN target tr/s"):
         table.add_column(col, justify="right")
-    table.add_column("cost vs B=64", justify="right")
-    table.add_column("DQN target tr/s", justify="right")
+    table.add_column("DQN / ADFQ", justify="right")
     cost_64: dict[int, float] = {}
-    worst = 0.0
     with torch.no_grad():
         for batch in BATCHES:
             for actions in ACTIONS:
                 x = _inputs(batch, actions, gen)
-                for old, new in zip(
-                    adfq_update_before(gamma=GAMMA, **x), adfq_update(gamma=GAMMA, **x), strict=True
-                ):
-                    diff = ((new - old).abs() / old.abs().clamp_min(1e-300)).max().item()
-                    worst = max(worst, diff)
-                    if diff > AGREE_RTOL:
-                        raise SystemExit(f"B={batch} A={actions}: after differs from before")
-
-                def before(x: dict[str, torch.Tensor] = x) -> object:
-                    return adfq_update_before(gamma=GAMMA, **x)
 
                 def after(x: dict[str, torch.Tensor] = x) -> object:
                     return adfq_update(gamma=GAMMA, **x)
@@ -116,7 +95,7 @@ def main() -> None:
                     best = x["next_means"].max(dim=1).values
                     return x["reward"] + GAMMA * torch.where(x["terminal"], 0.0, best)
 
-                r_before, r_after, r_dqn = _rates([before, after, dqn], batch, args.min_time)
+                r_after, r_dqn = _rates([after, dqn], batch, args.min_time)
                 ns = 1e9 / r_after
                 if batch == 64:
                     cost_64[actions] = ns
@@ -124,16 +103,13 @@ def main() -> None:
                 table.add_row(
                     str(batch),
                     str(actions),
-                    f"{r_before:,.0f}",
                     f"{r_after:,.0f}",
-                    f"{r_after / r_before:.2f}x",
                     f"{ns:,.0f}",
                     rel,
                     f"{r_dqn:,.0f}",
+                    f"{r_dqn / r_after:.1f}x",
                 )
-    console = Console(width=140)
-    console.print(table)
-    console.print(f"largest relative difference after vs before: {worst:.1e}")
+    Console(width=140).print(table)
 
 
 if __name__ == "__main__":

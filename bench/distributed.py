@@ -1,5 +1,5 @@
 """Benchmark: the distributed actor-learner service against its in-process parts and the inline
-trainer (issues 5 and 10).
+trainer, against the goals set for the service and its speed-up work (docs/benchmarks.md).
 
 Measured side by side in one run, on this machine, over loopback Zenoh, with the services run
 exactly as a user runs them (`python -m services.cli <role>` subprocesses joining a Zenoh router
@@ -609,9 +609,9 @@ def _goal(q: float | None, goal: float) -> str:
 
 
 def print_targets(bench: Bench) -> None:
-    """The issue-10 targets: figure, baseline, ratio (wall and per CPU second), goal."""
+    """The speed-up targets: figure, baseline, ratio (wall and per CPU second), goal."""
     r = bench.results
-    t = Table(title="targets (issue 10), measured side by side in this run")
+    t = Table(title="speed-up targets, measured side by side in this run")
     for col in (
         "target",
         "distributed",

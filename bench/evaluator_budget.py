@@ -1,4 +1,4 @@
-"""Benchmark: CPU seconds of one live evaluation of a preset's default run (issue 12's budget:
+"""Benchmark: CPU seconds of one live evaluation of a preset's default run (the budget:
 the default ATTN run's evaluation under 60 s of CPU with the default ``evaluator.episodes``
 and ``evaluator.protocol_episodes``).
 

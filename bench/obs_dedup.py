@@ -1,5 +1,5 @@
 """Benchmark: is sending each observation once (not as `observation` and again as the previous
-transition's `next.observation`) worth it for the ATTN observation? (issue 10)
+transition's `next.observation`) worth it for the ATTN observation?
 
 Per 50-transition batch of real ATTN (`attn` preset, 3 133 floats per observation) and CartPole
 transitions from `ActorCore`, CPU time of every step a batch takes from the actor to replay

@@ -9,7 +9,7 @@ alike: SB3 `DQN("MlpPolicy")`, our inline trainer with DQN, our inline trainer w
 ADFQ. Each run is timed around `learn` / `train` (model construction left out for SB3; ours
 includes building its cores, a fraction of a second), by wall clock and by the thread's CPU
 time. Prints env steps/s and the ratio to SB3 of the same round (median over rounds) as a rich
-table; targets (issue 10): inline DQN >= 1.0 x SB3, inline ADFQ >= 0.9 x SB3.
+table; the speed-up work's targets: inline DQN >= 1.0 x SB3, inline ADFQ >= 0.9 x SB3.
 Run: `deploy/venv-run python bench/peer.py [--steps N] [--rounds R]`.
 """
 

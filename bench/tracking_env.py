@@ -2,10 +2,10 @@
 
 For each variant (TargetTracking-v0/v1 and ATTN-v0 on empty and random obstacle maps, one and
 two targets) it steps random actions on one core, resets included, and prints steps/s next to
-the goals of issue 4 (v1 >= 2000, ATTN-v0 >= 500). Steps/s is given per second of this
-process's CPU time (what one core delivers, even when other jobs share the machine) and per
-wall-clock second. A second pass under cProfile gives each
-component's share of the step time (profiling slows everything, so only the shares are read).
+the speed goals set for the tracking envs (v1 >= 2000, ATTN-v0 >= 500). Steps/s is given per
+second of this process's CPU time (what one core delivers, even when other jobs share the
+machine) and per wall-clock second. A second pass under cProfile gives each component's share
+of the step time (profiling slows everything, so only the shares are read).
 
 Usage: ``.venv/bin/python bench/tracking_env.py [--steps 3000]``
 """

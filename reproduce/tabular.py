@@ -20,8 +20,8 @@ measured. Every random number comes from per-seed streams, so a run is
 reproducible and a seed's numbers do not depend on how many seeds run beside it.
 
 Hyperparameters are fields of `TabularSettings` (CLI options of the command) and
-default to the author's tabular code (coco66/ADFQ `classic_adfq`, see
-shared/specs/reference-settings.md): initial means of ADFQ, Q-learning and
+default to the author's tabular code (coco66/ADFQ `classic_adfq`, see docs/reproducing.md,
+"The author's settings"): initial means of ADFQ, Q-learning and
 Double Q from the first nonzero reward of random exploration in online learning
 (r / (1 - gamma) in Loop, r in Maze, 0 at terminal states) and 0.001 on the
 fixed trajectories of Fig 4.7 (the author's script for that experiment passes

@@ -11,8 +11,9 @@ The reward variables (thesis 3.3.1), for step t with action a^(j):
 - ξ5 = ‖[φ, θ]_goal(a^(j)) − [φ, θ]_{t+1}‖: how far the attitude ended from the action's goal.
 
 The thesis states only the ranges r_1, r_5 ∈ [−1, 0] and r_2…r_4 ∈ [−1, 1]; its constants, like
-the thesis code's, are unpublished (spec section 7). ``RewardConfig`` holds our choices, each
-with its reason; they are configurable, not the paper's values.
+the thesis code's, are unpublished (docs/reproducing.md, "The stand-up robot: facts from the
+sources", section 7). ``RewardConfig`` holds our choices, each with its reason; they are
+configurable, not the paper's values.
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@
   and the reward ``0.1 mean(-log det Sigma)`` with a collision penalty.
 - ``ATTNEnv`` (``adfq/ATTN-v0``): as v1, observation = five egocentric patches + features.
 
-Step order (spec): agent moves -> targets move -> observe and Kalman update -> reward from the
-posterior -> Kalman predict -> observation from the prediction -> visit map decay/refresh.
+Step order (docs/reproducing.md, "Step order"): agent moves -> targets move -> observe and
+Kalman update -> reward from the posterior -> Kalman predict -> observation from the
+prediction -> visit map decay/refresh.
 Episodes last ``episode_len`` (T = 100) steps and end with ``truncated=True``; the env never
 terminates. Every random draw (map, poses, target noise, sensor noise) derives from the env's
 ``np_random``, so ``reset(seed=s)`` fixes the whole episode for a fixed action sequence. Target

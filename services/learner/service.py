@@ -1,4 +1,4 @@
-"""The learner service: `LearnerCore` fed by replay over Zenoh (DESIGN.md, "Services").
+"""The learner service: `LearnerCore` fed by replay over Zenoh (docs/design.md, "Services").
 
 A prefetch thread keeps several sample queries to `replay/sample` in flight and decodes the
 replies into a small bounded queue of TensorDicts, so the update loop never waits on a network

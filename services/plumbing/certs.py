@@ -1,8 +1,9 @@
 """A private CA, per-service certificates and passwords for a test or small cluster.
 
-`make_secrets` writes what `transport.tls` and `transport.auth` read (DESIGN.md, access
-control): `ca.pem` (+ `ca.key`, to add services later), one `<identity>.pem` / `<identity>.key`
-pair per service whose certificate's common name is the service's identity (`learner`,
+`make_secrets` writes what `transport.tls` and `transport.auth` read (docs/operations.md,
+"Access control: TLS, mutual TLS, passwords"): `ca.pem` (+ `ca.key`, to add services later),
+one `<identity>.pem` / `<identity>.key` pair per service whose certificate's common name is
+the service's identity (`learner`,
 `replay`, `evaluator`, `actor-0`, ..., `router`, `monitor`: the names Zenoh's access-control
 subjects match on), and, for user/password authentication, `passwords.txt` (Zenoh's
 `user:password` dictionary, for the router) and one `<identity>.password` per service.

@@ -1,15 +1,15 @@
 """Zenoh plumbing of the distributed service: session, key expressions, QoS and liveliness.
 
 Everything a service needs to talk to the others, and nothing about what it says (bytes are
-made in `services.plumbing.wire`). `Keys` spells the key expressions of DESIGN.md, all under
-`adfq/<run>/` so that two runs never mix. `zenoh_config` builds a config with explicit
-endpoints and multicast scouting off by default (unrelated runs on a LAN must not find each
-other); a `Security` adds TLS (`tls/` endpoints only), mutual TLS, user/password and
-access-control entries (`services.plumbing.access` makes it from the run config). Traffic classes
-(`QoS`) follow the measurements in specs/transport.md: weights and
-the learner-replay loop use BLOCK congestion control (never silently lost, real
-back-pressure) on their own priorities, transitions BLOCK on a lower one, stats DROP on yet
-another, because mixing BLOCK and DROP on one priority stalls the DROP traffic.
+made in `services.plumbing.wire`). `Keys` spells the key expressions of docs/design.md
+("Transport: key expressions and QoS"), all under `adfq/<run>/` so that two runs never mix.
+`zenoh_config` builds a config with explicit endpoints and multicast scouting off by default
+(unrelated runs on a LAN must not find each other); a `Security` adds TLS (`tls/` endpoints
+only), mutual TLS, user/password and access-control entries (`services.plumbing.access` makes
+it from the run config). Traffic classes (`QoS`) follow the Zenoh measurements listed in that
+section: weights and the learner-replay loop use BLOCK congestion control (never silently
+lost, real back-pressure) on their own priorities, transitions BLOCK on a lower one, stats
+DROP on yet another, because mixing BLOCK and DROP on one priority stalls the DROP traffic.
 
 Hot loops never run in Zenoh's callbacks: `Inbox` keeps samples (or queries) in a bounded
 Zenoh channel and the owner's thread pulls them. Liveliness tokens (`declare_alive`,
@@ -57,7 +57,7 @@ def check_name(field: str, value: str) -> str:
 
 @dataclass(frozen=True)
 class Keys:
-    """The key expressions of one run (DESIGN.md, "Data flow").
+    """The key expressions of one run (docs/design.md, "Transport: key expressions and QoS").
 
     Args:
         run: run name, one key chunk.
@@ -465,7 +465,7 @@ def subscribe(
             where only the newest matters). Otherwise the channel blocks Zenoh's receive
             thread (FifoChannel), which with BLOCK publishers is end-to-end back-pressure;
             keep pulling, though: a BLOCK put that cannot be queued for 5 s closes the
-            publisher's link (specs/transport.md).
+            publisher's link (docs/design.md, "Transport: key expressions and QoS").
 
     Returns:
         An `Inbox` of `zenoh.Sample` (`sample.payload.to_bytes()`, `str(sample.key_expr)`).

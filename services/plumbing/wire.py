@@ -1,8 +1,8 @@
 """The wire format: the one place where bytes crossing a process are made and read.
 
-Every message of the actor-learner service (DESIGN.md, "Data flow") is one safetensors blob:
-named arrays plus string metadata (schema version, message kind, run name, the kind's scalar
-fields); nothing is pickled. It carries the transitions (s, a, r, s') Deep ADFQ learns from
+Every message of the actor-learner service (docs/design.md, "Wire format") is one safetensors
+blob: named arrays plus string metadata (schema version, message kind, run name, the kind's
+scalar fields); nothing is pickled. It carries the transitions (s, a, r, s') Deep ADFQ learns from
 (thesis ch. 5, Alg. 2), sampled mini-batches, priorities, network weights and JSON stats.
 
 A message kind is one `@message_kind` dataclass whose fields each declare a rule (`Meta`,

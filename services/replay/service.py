@@ -1,4 +1,4 @@
-"""The replay service: `ReplayCore` behind Zenoh (DESIGN.md, "Services").
+"""The replay service: `ReplayCore` behind Zenoh (docs/design.md, "Services").
 
 One thread owns the core, so it needs no locks: each turn of the loop drains the
 transition batches waiting on `transitions/*` and inserts them while the samples-per-insert

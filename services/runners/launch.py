@@ -1,10 +1,11 @@
-"""`adfq-train launch`: the whole topology on one machine, supervised (DESIGN.md, "launch").
+"""`adfq-train launch`: the whole topology on one machine, supervised (docs/design.md, "Launch
+supervision").
 
 The launcher writes the resolved config into the run folder, opens an embedded Zenoh
 router on a loopback port (explicit endpoint, multicast scouting off) that every service
 joins as a peer (peers then link to each other directly, the router is only the meeting
 point that outlives any service), and starts replay, learner, evaluator and N actors as
-subprocesses of `adfq-train <role>` (which get SIGTERM if the launcher dies). It restarts
+subprocesses of `adfq-train <role>` (which get SIGHUP if the launcher dies). It restarts
 any crashed service with exponential backoff (replay restores its snapshot, the learner its
 checkpoint) and gives up with exit 1 on a service that keeps failing before it is ready,
 shows a live status table from the services' stats, ends the run when the `--steps` /

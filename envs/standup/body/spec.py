@@ -4,7 +4,8 @@ Every number of the robot lives here: link masses, centres of mass and inertias 
 ``Darwin-op.proto`` facts, SI units), link offsets (UPennalizers ``OPKinematics.h`` and Webots
 anchors), collision boxes, joint limits and the MX-28 servo limits (stall torque 2.5 N·m and no-load
 speed 5.76 rad/s at 12 V). ``envs.standup.body.urdf`` generates the URDF from this table; the URDF
-is never edited by hand. Sources: ``/work/shared/specs/standup.md`` sections 1–5.
+is never edited by hand. Sources: ``docs/reproducing.md``, "The stand-up robot: facts from the
+sources", sections 1–5.
 
 Our joint convention (one convention, used everywhere in ``envs.standup``): robot frame x forward,
 y left, z up; in the zero pose the robot stands straight with the arms hanging down. Every joint
@@ -13,7 +14,7 @@ left and the right. Consequences: positive pitch swings a hanging limb backward 
 shoulder flexion are negative, knee flexion positive, positive ankle pitch points the toes down);
 positive roll moves a hanging limb to the robot's left. The left/right mirror of a pose therefore
 swaps sides and negates exactly the roll and yaw joints (shoulder roll, hip yaw, hip roll, ankle
-roll, head pan), which is the thesis code's ``symmetric()`` map (spec section 7).
+roll, head pan), which is the thesis code's ``symmetric()`` map (sources, section 7).
 """
 
 from __future__ import annotations
@@ -240,7 +241,8 @@ JOINT_NAMES: tuple[str, ...] = (
     "head_tilt",
 )
 """The env's joint order: LArm, RArm, LLeg, RLeg as in the thesis code's 18-joint pose vectors
-(spec section 7), then the two neck joints. Every pose array in ``envs.standup`` uses this order."""
+(sources, section 7), then the two neck joints. Every pose array in ``envs.standup`` uses this
+order."""
 
 JOINTS: tuple[Joint, ...] = tuple(
     next(j for j in _JOINTS_BUILD_ORDER if j.name == n) for n in JOINT_NAMES
@@ -291,7 +293,7 @@ def standing_torso_height() -> float:
     """Height of the torso COM above the floor in the zero pose, standing upright [m].
 
     The left leg's chain of joint offsets plus the foot box's lower face, less the torso COM's
-    offset below the torso origin: 0.3417 − 0.04 = 0.3017 m (spec section 1: 0.342 m origin).
+    offset below the torso origin: 0.3417 − 0.04 = 0.3017 m (sources, section 1: 0.342 m origin).
     """
     by_child = {j.child: j for j in JOINTS}
     depth, link = 0.0, "l_foot"
