@@ -7,21 +7,32 @@ actions, argmax mu + sigma * eps, which is greedy while the sigmas are equal; ep
 uniformly random action with probability epsilon (annealed linearly, 1.0 -> 0.01 over the first
 10 % of the run in chapter 5) and the greedy action otherwise; greedy is the argmax of the means.
 Every random draw comes from a seeded ``torch.Generator`` so a run is reproducible.
+
+The evaluation policy (``NetworkPolicy``) is epsilon-greedy on a trained network's means (Q
+for DQN, mu for ADFQ), as every thesis protocol evaluates (sections 4.4, 5.4, 7.4.3); one class
+for the live evaluator, ``adfq-train evaluate``, ``render-episode`` and ``reproduce``.
+Epsilon (the author's ``test_eps``, 0.05) matters on tracking: a purely greedy policy repeats
+one bad choice against a wall for the rest of an episode.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 import torch
 
 __all__ = [
     "LinearSchedule",
+    "NetworkPolicy",
     "Policy",
     "apex_epsilon",
+    "build_eval_network",
     "egreedy_actions",
     "greedy_actions",
+    "network_weights",
     "rho_bounds",
     "thompson_actions",
 ]
@@ -180,3 +191,65 @@ class Policy:
         if self.kind == "greedy":
             return greedy_actions(values)
         return egreedy_actions(values, self.epsilon(step), self.generator)
+
+
+def build_eval_network(cfg: Any, obs_space: Any, num_actions: int) -> torch.nn.Module:
+    """The run's network in eval mode without gradients (weights are loaded afterwards)."""
+    from adfq.config import derive_seed
+    from adfq.nets import build_network
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(derive_seed(cfg.seed, "eval-net"))
+        net = build_network(cfg, obs_space, num_actions)
+    return net.eval().requires_grad_(False)
+
+
+def network_weights(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The online network's weights of a learner checkpoint (``net.*`` keys, prefix dropped);
+    a plain state dict passes unchanged."""
+    if any(k.startswith("net.") for k in tensors):
+        return {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
+    return dict(tensors)
+
+
+class NetworkPolicy:
+    """``act(obs) -> action``: epsilon-greedy on the network's means.
+
+    ``last_value`` is the predicted value (mean) of the last chosen action, the Fig 5.6
+    overestimation input.
+
+    Args:
+        net: the network (a Q network, or a Q-belief network returning ``(mu, rho)``).
+        eps: probability of a uniformly random action.
+        seed: seed of the epsilon draws.
+    """
+
+    def __init__(self, net: torch.nn.Module, eps: float = 0.0, seed: int = 0) -> None:
+        self.net = net
+        self.policy = Policy("egreedy", seed=seed, fixed_eps=eps)
+        self.last_value: float | None = None
+
+    @classmethod
+    def from_weights(
+        cls,
+        cfg: Any,
+        weights: dict[str, torch.Tensor],
+        obs_space: Any,
+        num_actions: int,
+        eps: float = 0.0,
+        seed: int = 0,
+    ) -> NetworkPolicy:
+        """The policy of a run's network (``cfg``) with these weights (a state dict or a
+        learner checkpoint's tensors)."""
+        net = build_eval_network(cfg, obs_space, num_actions)
+        net.load_state_dict(network_weights(weights))
+        return cls(net, eps, seed)
+
+    def act(self, obs: Any) -> int:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
+        with torch.no_grad():
+            out = self.net(x)
+        values = out[0] if isinstance(out, tuple) else out
+        action = int(self.policy(values, 0)[0])
+        self.last_value = float(values[0, action])
+        return action

@@ -23,7 +23,7 @@ import torch
 
 from adfq.config import load_config
 from adfq.nets import build_network
-from services.learner.service import env_spaces
+from envs import env_spaces
 from services.plumbing import wire
 from services.plumbing.transport import Keys, open_session, subscribe
 
@@ -41,7 +41,7 @@ def main() -> None:
     for item in args.run:
         run, _, preset_name = item.partition(":")
         cfg = load_config(None, [f"name={run}"], base=preset_name)
-        obs_space, num_actions = env_spaces(cfg)
+        obs_space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
         nets[run] = build_network(cfg, obs_space, num_actions).eval()
     times: dict[str, list[list[int]]] = {run: [] for run in nets}
     with open_session("peer", None, [args.connect], False) as session:

@@ -27,7 +27,8 @@ from services.plumbing.transport import (
     subscribe,
     wait_for_subscribers,
 )
-from services.runners.access_cli import Router, secrets_overrides
+from services.runners.access_cli import secrets_overrides
+from services.runners.router import Router
 
 RUN = "bench"
 

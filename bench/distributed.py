@@ -68,9 +68,9 @@ from tensordict import TensorDict
 from adfq.batches import transition_rows
 from adfq.config import RunConfig, dump_toml, load_config
 from adfq.nets import build_network
+from envs import env_spaces
 from services.actor.core import ActorCore
 from services.learner.core import LearnerCore
-from services.learner.service import env_spaces
 from services.plumbing import wire
 from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.transport import (
@@ -282,7 +282,7 @@ def replay_add_rate(cfg: RunConfig, seconds: float, through_wire: bool) -> Rate:
 
 def learner_inproc_rate(cfg: RunConfig, seconds: float, fill: int) -> Rate:
     """Updates/s of `LearnerCore.update` on `ReplayCore.sample` batches in-process."""
-    obs_space, num_actions = env_spaces(cfg)
+    obs_space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
     replay = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
     for seq in range(fill // BATCH):
         replay.add(random_batch(obs_space.shape, seq), "bench", "1", seq)
@@ -395,7 +395,7 @@ class Bench:
         base = learner_inproc_rate(cfg, b.inproc_s, fill)
         with OtherCoreBusy():
             base_busy = learner_inproc_rate(cfg, b.inproc_s, fill)
-        obs_shape = env_spaces(cfg)[0].shape
+        obs_shape = env_spaces(cfg.env.id, cfg.env.kwargs)[0].shape
         run_dir = self.root / cfg.name
         write_config(cfg, run_dir)
         watcher = StatsWatcher(self.session, cfg.name)
@@ -478,7 +478,7 @@ class Bench:
             sends: dict[str, dict[int, tuple[int, int, int]]] = {}
             for run, name in nets.items():
                 cfg = load_config(None, [f"name={run}"], base=name)
-                obs_space, num_actions = env_spaces(cfg)
+                obs_space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
                 state = build_network(cfg, obs_space, num_actions).state_dict()
                 publisher = declare_publisher(self.session, Keys(run).weights, WEIGHTS)
                 if not wait_for_subscribers(publisher, 30.0):

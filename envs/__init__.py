@@ -55,3 +55,12 @@ def env_factory(env_id: str, kwargs: dict[str, Any] | None = None) -> Callable[[
         game = env_id.removeprefix("ale:")
         return lambda: make_atari(game, **options)
     return lambda: gymnasium.make(env_id, **options)
+
+
+def env_spaces(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[Any, int]:
+    """(observation space, number of actions) of env `env_id`, from one throwaway instance."""
+    env = env_factory(env_id, kwargs)()
+    try:
+        return env.observation_space, int(env.action_space.n)
+    finally:
+        env.close()

@@ -32,7 +32,7 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["NetworkPolicy", "chapter6_config", "chapter7_config", "command", "run"]
+__all__ = ["chapter6_config", "chapter7_config", "command", "run"]
 
 EVAL_EPS = 0.05
 """Epsilon of the evaluation policy (the author's ``test_eps``), chapters 6 and 7."""
@@ -121,32 +121,6 @@ def chapter6_config(algo: str, domain: str, seed: int, total_steps: int) -> Any:
     )
 
 
-class NetworkPolicy:
-    """The evaluator's policy (``services.evaluator.policy.NetworkPolicy``: epsilon-greedy on
-    the means) of a trained network given by the run's config and weights: ``act(obs)``.
-
-    Args:
-        cfg: the run's config (network shape).
-        weights: the learner's state dict.
-        obs_space: the env's observation space.
-        eps: probability of a uniformly random action.
-        seed: seed of the epsilon draws.
-    """
-
-    def __init__(
-        self, cfg: Any, weights: dict[str, Any], obs_space: Any, eps: float = 0.0, seed: int = 0
-    ) -> None:
-        from services.evaluator.policy import NetworkPolicy as EvalPolicy
-        from services.evaluator.policy import build_eval_network
-
-        net = build_eval_network(cfg, obs_space, 12)
-        net.load_state_dict(weights)
-        self.policy = EvalPolicy(net, eps, seed)
-
-    def act(self, obs: Any) -> int:
-        return self.policy.act(obs)
-
-
 def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     import torch
     from safetensors.torch import save_file
@@ -204,17 +178,6 @@ def _train_all(
             pool.map(_train_saved, [dump_toml(c) for c in configs], [str(out)] * len(configs))
         )
     return [(load_file(path), record) for path, record in done]
-
-
-def _obs_space(env_id: str, **kwargs: Any) -> Any:
-    import gymnasium as gym
-
-    import envs  # noqa: F401
-
-    env = gym.make(env_id, **kwargs)
-    space = env.observation_space
-    env.close()
-    return space
 
 
 def run(
@@ -308,6 +271,8 @@ def _run_ch7(
     progress: bool,
     workers: int = 1,
 ) -> None:
+    from adfq.policies import NetworkPolicy
+    from envs import env_spaces
     from envs.tracking.evaluation import (
         evaluate,
         markdown_table,
@@ -326,12 +291,12 @@ def _run_ch7(
     for n, group in ((1, single), (2, double if two_target else [])):
         if not group:
             continue
-        space = _obs_space("adfq/ATTN-v0", num_targets=n)
+        space, actions = env_spaces("adfq/ATTN-v0", {"num_targets": n})
         configs = [chapter7_config(seed, steps, n, quick, train_freq) for seed in range(seeds)]
         trained = _train_all(configs, out / "models", progress, workers)
         for seed, (cfg, (weights, rec)) in enumerate(zip(configs, trained, strict=True)):
             records.append(rec)
-            policy = NetworkPolicy(cfg, weights, space, eps=EVAL_EPS, seed=seed)
+            policy = NetworkPolicy.from_weights(cfg, weights, space, actions, EVAL_EPS, seed)
             for r in evaluate({"ATTN (ADFQ-TS)": policy}, group, "adfq/ATTN-v0", progress=progress):
                 rows.append({**r, "model_seed": seed})
     if budget > 0:
@@ -367,6 +332,8 @@ def _run_ch6(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from adfq.policies import NetworkPolicy
+    from envs import env_spaces
     from envs.tracking.evaluation import EvalSet, evaluate, summarize
     from envs.tracking.planner import SearchPlanner
 
@@ -379,7 +346,7 @@ def _run_ch6(
             {**kwargs, "q_b": 0.01, "episode_len": 20 if quick else 100},
             tuple(1000 + i for i in range(episodes)),
         )
-        space = _obs_space("adfq/TargetTracking-v0", **kwargs)
+        space, actions = env_spaces("adfq/TargetTracking-v0", kwargs)
         for algo in CH6_ALGOS:
             for seed in range(seeds):
                 cfg = chapter6_config(algo, domain, seed, steps)
@@ -388,7 +355,7 @@ def _run_ch6(
                 curves.setdefault((domain, algo), []).append(
                     [(e["step"], e["return_mean"]) for e in rec["evals"]]
                 )
-                pol = NetworkPolicy(cfg, weights, space, eps=EVAL_EPS, seed=seed)
+                pol = NetworkPolicy.from_weights(cfg, weights, space, actions, EVAL_EPS, seed)
                 rows += [
                     {**r, "model_seed": seed}
                     for r in evaluate({algo: pol}, [es], "adfq/TargetTracking-v0", progress=False)

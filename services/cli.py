@@ -303,7 +303,7 @@ def router(
     import signal
     import threading
 
-    from services.runners.access_cli import serve_router
+    from services.runners.router import serve_router
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)])
     stop = threading.Event()
@@ -421,10 +421,8 @@ def render_episode(
 
 def _saved_policy(run_dir: Path, checkpoint: str):
     """(greedy policy of the run's checkpoint, the run's env id)."""
-    import gymnasium
-
-    import envs  # noqa: F401
-    from services.evaluator.policy import NetworkPolicy, build_eval_network
+    from adfq.policies import NetworkPolicy
+    from envs import env_spaces
     from services.runners.evaluate import checkpoint_file, load_weights
 
     cfg = _load(None, None, run_dir)
@@ -441,12 +439,8 @@ def _saved_policy(run_dir: Path, checkpoint: str):
         typer.echo(f"--run-dir: no {checkpoint} checkpoint at {path}", err=True)
         raise typer.Exit(2)
     weights, _ = load_weights(path)
-    probe = gymnasium.make(cfg.env.id, **cfg.env.kwargs)
-    space, num_actions = probe.observation_space, int(probe.action_space.n)
-    probe.close()
-    net = build_eval_network(cfg, space, num_actions)
-    net.load_state_dict(weights)
-    return NetworkPolicy(net), cfg.env.id
+    space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
+    return NetworkPolicy.from_weights(cfg, weights, space, num_actions), cfg.env.id
 
 
 @app.command()

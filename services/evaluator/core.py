@@ -27,6 +27,7 @@ import gymnasium as gym
 import torch
 
 from adfq.config import RunConfig
+from adfq.policies import NetworkPolicy, build_eval_network
 from envs.protocols import (
     SELECTION_BASE_SEED,
     EvalContext,
@@ -34,7 +35,6 @@ from envs.protocols import (
     lookup,
     run_protocol,
 )
-from services.evaluator.policy import NetworkPolicy, build_eval_network
 
 __all__ = ["EvalSchedule", "EvaluatorCore"]
 

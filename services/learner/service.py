@@ -33,6 +33,7 @@ import torch
 import zenoh
 from tensordict import TensorDict
 
+from envs import env_spaces
 from services.learner.core import LearnerCore
 from services.plumbing import wire
 from services.plumbing.atomic import load_latest, previous_path
@@ -45,17 +46,6 @@ REPLY_BYTES = 1 << 20
 """Observation bytes a sample reply aims at (`batches_per_reply`)."""
 QUERY_TIMEOUT_S = 5.0
 """How long a sample query waits for replay's answer."""
-
-
-def env_spaces(cfg):
-    """(observation space, number of actions) of the run's env, from one throwaway instance."""
-    from envs import env_factory
-
-    env = env_factory(cfg.env.id, cfg.env.kwargs)()
-    try:
-        return env.observation_space, int(env.action_space.n)
-    finally:
-        env.close()
 
 
 def batches_per_reply(obs_space, batch_size: int) -> int:
@@ -232,7 +222,7 @@ class LearnerService:
         self.shell = shell
         cfg = shell.cfg
         torch.manual_seed(cfg.seed)
-        obs_space, num_actions = env_spaces(cfg)
+        obs_space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
         self.core = LearnerCore(cfg, obs_space, num_actions)
         self.checkpoint_file = shell.folder.checkpoint
         if self.checkpoint_file.exists() or previous_path(self.checkpoint_file).exists():

@@ -12,15 +12,18 @@ arrays and decoded straight back into a TensorDict. `decode` lets the safetensor
 loader check the layout (sizes, offsets, dtypes) and then checks, once, what only this module
 knows: run, kind, fields, array names, dtypes, shapes, finite values, ranges; `encode` runs the
 same checks, so whatever encodes also decodes. Every problem raises `WireError`, whose `kind` (a
-`Problem`) says what was wrong; services count and log them with `RejectCounter`
-(`services.plumbing.rejects`).
+`Problem`) says what was wrong; services hand each one to a `RejectCounter`, which counts it for
+the service's stats and logs the first of each kind, so bad input is dropped and the service
+keeps running.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
@@ -29,8 +32,6 @@ from typing import TYPE_CHECKING, Any, ClassVar, TypeVar, dataclass_transform, o
 import numpy as np
 from safetensors.numpy import load as _load_numpy
 from safetensors.numpy import save as _save_numpy
-
-from services.plumbing.rejects import RejectCounter as RejectCounter
 
 if TYPE_CHECKING:
     import torch
@@ -89,6 +90,57 @@ class WireError(ValueError):
         super().__init__(f"{kind.value}: {detail}")
         self.kind = kind
         self.detail = detail
+
+
+class RejectCounter:
+    """Counts rejected messages per `Problem` and logs the first of each kind once.
+
+    Thread-safe: a service's receive threads may share one counter.
+
+    Args:
+        logger: where the first reject of each kind is logged (warning level);
+            default the `services.plumbing.wire` logger.
+        what: what the counter guards, used in the log line (e.g. "transitions").
+    """
+
+    def __init__(self, logger: logging.Logger | None = None, what: str = "message") -> None:
+        self._logger = logger if logger is not None else logging.getLogger("adfq.wire")
+        self._what = what
+        self._counts: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def reject(self, err: WireError, source: str | None = None) -> None:
+        """Count `err`; log it if it is the first reject of its kind.
+
+        Args:
+            err: the error `decode` raised.
+            source: where the message came from (e.g. the key expression), for the log.
+        """
+        with self._lock:
+            count = self._counts.get(err.kind.value, 0) + 1
+            self._counts[err.kind.value] = count
+        if count == 1:
+            origin = f" from {source}" if source else ""
+            self._logger.warning(
+                "dropped a %s%s (%s): %s; further %r rejects are only counted",
+                self._what,
+                origin,
+                err.kind.value,
+                err.detail,
+                err.kind.value,
+            )
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Rejects so far per problem kind (`Problem` value -> count); a copy."""
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def total(self) -> int:
+        """All rejects so far."""
+        with self._lock:
+            return sum(self._counts.values())
 
 
 # --- the rules a message kind's table is made of --------------------------------------------------

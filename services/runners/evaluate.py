@@ -53,7 +53,7 @@ def load_weights(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     from safetensors import safe_open
     from safetensors.torch import load_file
 
-    from services.evaluator.policy import network_weights
+    from adfq.policies import network_weights
     from services.plumbing.atomic import load_latest
 
     def load(p: Path) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -43,7 +43,7 @@ from services.plumbing.stats import (
     parse_stats,
 )
 from services.plumbing.transport import Keys, local_endpoint, subscribe, watch_alive
-from services.runners.access_cli import Router
+from services.runners.router import Router
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
 BACKOFF_START_S = 1.0

@@ -14,9 +14,9 @@ import torch
 from safetensors.torch import load_file
 
 from adfq.config import load_config
+from adfq.policies import build_eval_network, network_weights
 from services.evaluator import service as service_module
 from services.evaluator.best import BestCheckpoint, read_best
-from services.evaluator.policy import build_eval_network, network_weights
 from services.evaluator.service import EvaluatorService
 from services.plumbing import wire
 from services.plumbing.rundir import RunDir

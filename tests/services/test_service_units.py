@@ -82,9 +82,9 @@ def test_distributed_learner_loss_equals_inline_on_a_fixed_batch(tmp_path, kind)
 
 
 def _spaces(cfg):
-    from services.learner.service import env_spaces
+    from envs import env_spaces
 
-    return env_spaces(cfg)
+    return env_spaces(cfg.env.id, cfg.env.kwargs)
 
 
 def test_replay_drops_malformed_messages_and_keeps_serving(tmp_path):
