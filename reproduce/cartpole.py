@@ -278,7 +278,9 @@ def run(
                 dump_toml(_config(env, algo, 0, steps, quick, eval_every))
             )
     jobs = [(e, a, s, steps, quick, eval_every) for e in envs for a in algos for s in range(seeds)]
-    runs = _execute(jobs, workers, progress)
+    from reproduce.jobs import run_jobs
+
+    runs = run_jobs(_one, jobs, workers, "reproduce cartpole (runs)", progress)
     (out / "results.json").write_text(json.dumps(runs, indent=1))
     _plots(runs, out, envs, algos)
     cfg = _config(envs[0], algos[0], 0, steps, quick, eval_every)
@@ -297,36 +299,6 @@ def run(
     ]
     (out / "results.md").write_text("\n".join(text) + "\n")
     return out
-
-
-def _execute(jobs, workers: int, progress: bool) -> list[dict[str, Any]]:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[info]}"),
-        disable=not progress,
-    )
-    runs: list[dict[str, Any]] = []
-    with bar:
-        task = bar.add_task("reproduce cartpole (runs)", total=len(jobs), info="")
-        if workers == 1:
-            for job in jobs:
-                runs.append(_one(job, bar if progress else False))
-                bar.advance(task)
-        else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-                for result in pool.map(_one, jobs):
-                    runs.append(result)
-                    bar.advance(task)
-    return runs
 
 
 def command(

@@ -114,35 +114,6 @@ def _job(job: tuple) -> dict[str, Any]:
     }
 
 
-def _execute(jobs: list[tuple], workers: int, progress: bool) -> list[dict[str, Any]]:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        disable=not progress,
-    )
-    runs: list[dict[str, Any]] = []
-    with bar:
-        task = bar.add_task("reproduce standup (learn + evaluate)", total=len(jobs))
-        if workers == 1:
-            for job in jobs:
-                runs.append(_job(job))
-                bar.advance(task)
-        else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-                for result in pool.map(_job, jobs):
-                    runs.append(result)
-                    bar.advance(task)
-    return runs
-
-
 def compare(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> dict[str, int]:
     """Over trials where both succeeded: how often ``a`` needed fewer, equal, more transitions."""
     both = [(x, y) for x, y in zip(a, b, strict=True) if x["success"] and y["success"]]
@@ -351,7 +322,9 @@ def run(
     jobs = [(m, s, steps, starts, sim, str(path)) for m in METHODS for s in range(seeds)]
     jobs.append((MANUAL, 0, 0, starts, sim, str(path)))
     t0 = time.perf_counter()
-    runs = _execute(jobs, workers, progress)
+    from reproduce.jobs import run_jobs
+
+    runs = run_jobs(_job, jobs, workers, "reproduce standup (learn + evaluate)", progress)
     (out / "results.json").write_text(json.dumps(runs, indent=1))
     _figure(runs, out, seed=0)
     gif = _gif(runs, out, sim, str(path))

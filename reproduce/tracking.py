@@ -147,12 +147,14 @@ def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[st
     return weights, record
 
 
-def _train_saved(cfg_toml: str, out: str) -> tuple[str, dict[str, Any]]:
-    """`_train` in a worker process: takes and returns only text (the weights go to disk)."""
+def _train_saved(job: tuple[str, str]) -> tuple[str, dict[str, Any]]:
+    """`_train` of one (config TOML, output folder) job: takes and returns only text (the
+    weights go to disk), so it runs the same in a spawned worker."""
     import tomllib
 
     from adfq.config import RunConfig
 
+    cfg_toml, out = job
     cfg = RunConfig.model_validate(tomllib.loads(cfg_toml))
     _, record = _train(cfg, Path(out), progress=False)
     return str(Path(out) / cfg.name / "weights.safetensors"), record
@@ -162,21 +164,13 @@ def _train_all(
     configs: list[Any], out: Path, progress: bool, workers: int
 ) -> list[tuple[dict[str, Any], dict[str, Any]]]:
     """(weights, record) per config, trained here or in `workers` spawned processes."""
-    if workers == 1 or len(configs) == 1:
-        return [_train(cfg, out, progress) for cfg in configs]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
     from safetensors.torch import load_file
 
     from adfq.config import dump_toml
+    from reproduce.jobs import run_jobs
 
-    with ProcessPoolExecutor(
-        min(workers, len(configs)), mp_context=mp.get_context("spawn")
-    ) as pool:
-        done = list(
-            pool.map(_train_saved, [dump_toml(c) for c in configs], [str(out)] * len(configs))
-        )
+    jobs = [(dump_toml(c), str(out)) for c in configs]
+    done = run_jobs(_train_saved, jobs, workers, "reproduce tracking (train)", progress)
     return [(load_file(path), record) for path, record in done]
 
 
