@@ -40,6 +40,7 @@ __all__ = [
     "format_validation_error",
     "load_config",
     "preset",
+    "preset_text",
 ]
 
 
@@ -425,145 +426,24 @@ class RunConfig(_Model):
         )
 
 
-def _cartpole(stochastic: bool) -> dict[str, Any]:
-    # Thesis 5.4.1 / appendix E.2 with the author's run_mlp.py where the thesis is silent
-    # (docs/reproducing.md, "The author's settings"): mu0 = 1, sigma0 = 30, varth 1e-5,
-    # epsilon to 0.02.
-    return {
-        "name": "cartpole" if stochastic else "cartpole-det",
-        "env": {"id": "adfq/StochasticCartPole-v0" if stochastic else "adfq/CartPole-v0"},
-        "algo": {
-            "kind": "adfq",
-            "gamma": 0.99,
-            "mu0": 1.0,
-            "sigma0": 30.0,
-            "var_floor": 1e-5,
-            "policy": "egreedy",
-            "eps_end": 0.02,
-        },
-        "net": {"body": "mlp", "hidden": [64]},
-        "replay": {"capacity": 50_000},
-        "learner": {
-            "lr": 1e-3,
-            "batch_size": 32,
-            "train_freq": 1,
-            "learning_starts": 1000,
-            "target_update_every": 500,
-            "total_steps": 200_000,
-            "publish_every": 1,
-        },
-        "evaluator": {"every_steps": 2000, "episodes": 5, "eps": 0.05},
-    }
-
+PRESET_DIR = Path(__file__).parent / "presets"
+"""The presets: one TOML file each (``<name>.toml``), its provenance in its comments."""
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "cartpole": _cartpole(stochastic=True),
-    "cartpole-det": _cartpole(stochastic=False),
-    # Appendix E.1 and baselines' Atari defaults (replay 10 000, target every 1000, lr 1e-4);
-    # prioritised replay as in the thesis's baselines.
-    "atari": {
-        "name": "atari",
-        "env": {"id": "ale:Breakout"},
-        "algo": {"kind": "adfq", "gamma": 0.99, "sigma0": 50.0, "policy": "egreedy"},
-        "net": {"body": "nature_cnn", "hidden": [256]},
-        "replay": {"capacity": 10_000, "prioritized": True},
-        "learner": {
-            "lr": 1e-4,
-            "batch_size": 32,
-            "train_freq": 4,
-            "learning_starts": 10_000,
-            "target_update_every": 1000,
-            "total_steps": 10_000_000,
-            "publish_every": 25,
-        },
-        # "Greedily evaluated" (5.4.2); a 1 % epsilon keeps a stuck agent from idling to the
-        # 27 000-step time limit.
-        "evaluator": {"every_steps": 100_000, "episodes": 3, "eps": 0.01},
-    },
-    # Thesis 6.4: 3 x 128 units, lr 1e-3, target every 50 updates, batch 64, replay 1000.
-    "tracking": {
-        "name": "tracking",
-        "env": {"id": "adfq/TargetTracking-v0"},
-        "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson"},
-        "net": {"body": "mlp", "hidden": [128, 128, 128]},
-        "replay": {"capacity": 1000},
-        "learner": {
-            "lr": 1e-3,
-            "batch_size": 64,
-            "target_update_every": 50,
-            "learning_starts": 64,
-        },
-    },
-    # Thesis 6.4 multi-target: 3 x 256 units, lr 5e-4.
-    "tracking-multi": {
-        "name": "tracking-multi",
-        "env": {"id": "adfq/TargetTracking-v1"},
-        "algo": {"kind": "adfq", "gamma": 0.99, "policy": "thompson"},
-        "net": {"body": "mlp", "hidden": [256, 256, 256]},
-        "replay": {"capacity": 1000},
-        "learner": {
-            "lr": 5e-4,
-            "batch_size": 64,
-            "target_update_every": 50,
-            "learning_starts": 64,
-        },
-    },
-    # Thesis 7.3-7.4: the ATTN network (2 convs over a 25x25x5 map, 3 x 512), Thompson
-    # sampling, gamma 0.99, one update per env step, 30 000 steps; the rest from the author's
-    # run_tracking.py (docs/reproducing.md, "The author's settings"): prioritized replay
-    # (alpha 0.6) of 5 000, warm-up 500, batch 32, target every 500, lr 1e-3, mu0 = 1,
-    # sigma0 = 10, sigma_w^2 = 1.
-    # One deviation, measured: a variance floor of 0.1 instead of the author's 1e-10. With
-    # 1e-10 sigma collapses to ~1e-3 within 7 % of the run, Thompson sampling turns greedy and
-    # the mean update freezes (weight sigma^2 / (sigma^2 + sigma_w^2) ~ 1e-6); with 0.1 it
-    # stays ~0.3 and navigation discovery rose from 10 % to 50-60 % (one seed, 30 000 steps).
-    "attn": {
-        "name": "attn",
-        "env": {"id": "adfq/ATTN-v0"},
-        "algo": {
-            "kind": "adfq",
-            "gamma": 0.99,
-            "policy": "thompson",
-            "mu0": 1.0,
-            "sigma0": 10.0,
-            "noise_var": 1.0,
-            "var_floor": 0.1,
-        },
-        "net": {"body": "attn", "hidden": [512, 512, 512]},
-        "replay": {"capacity": 5000, "prioritized": True, "alpha": 0.6},
-        "learner": {
-            "lr": 1e-3,
-            "batch_size": 32,
-            "train_freq": 1,
-            "learning_starts": 500,
-            "target_update_every": 500,
-            "total_steps": 30_000,
-            "publish_every": 1,
-        },
-        "evaluator": {"every_steps": 2000, "episodes": 5, "eps": 0.05},
-    },
-    # Chapter 3 with Deep ADFQ-TS in place of tabular Q: gamma 0.9 (section 3.5), the key-pose
-    # actions, 120 Hz physics with a 0.5 s settle (M_F / M_B outcomes as at 240 Hz, 2.3x the
-    # actions per second); evaluated greedily from the 15 fixed fallen poses (envs.protocols).
-    "standup": {
-        "name": "standup",
-        "env": {
-            "id": "adfq/StandupPose-v0",
-            "kwargs": {"dt": 1.0 / 120.0, "control_substeps": 1, "settle_time": 0.5},
-        },
-        "algo": {"kind": "adfq", "gamma": 0.9, "policy": "thompson", "sigma0": 10.0},
-        "net": {"body": "mlp", "hidden": [128, 128]},
-        "replay": {"capacity": 20_000},
-        "learner": {
-            "lr": 1e-3,
-            "batch_size": 32,
-            "learning_starts": 200,
-            "target_update_every": 200,
-            "total_steps": 20_000,
-        },
-        "evaluator": {"every_steps": 2000, "episodes": 15, "eps": 0.0},
-    },
+    path.stem: tomllib.loads(path.read_text()) for path in sorted(PRESET_DIR.glob("*.toml"))
 }
+"""Preset name -> its settings (what the file holds, before defaults fill the rest)."""
+
+
+def preset_text(name: str) -> str:
+    """The preset's file as written, comments included.
+
+    Raises:
+        ValueError: for an unknown preset name.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return (PRESET_DIR / f"{name}.toml").read_text()
 
 
 def preset(name: str) -> RunConfig:

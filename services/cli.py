@@ -364,12 +364,17 @@ def config_show(
     env: EnvOpt = None,
     steps: StepsOpt = None,
 ) -> None:
-    """Print the config `launch` would run with the same options, as TOML."""
-    from adfq.config import dump_toml
+    """Print the preset's file (its provenance comments included), then the config `launch`
+    would run with the same options, as TOML."""
+    from adfq.config import PRESET_DIR, dump_toml, preset_text
 
     overrides = [*_launch_overrides(overrides, env, steps), f"actor.num_actors={actors}"]
     cfg = _load(config, overrides, preset=preset)
     schedule = cfg.replay_schedule()
+    if config is None:
+        source = "\n".join(f"# | {line}".rstrip() for line in preset_text(preset).splitlines())
+        typer.echo(f"# preset {preset} ({PRESET_DIR.name}/{preset}.toml):\n{source}\n")
+        typer.echo("# resolved config:")
     typer.echo(dump_toml(cfg))
     typer.echo(
         f"# replay schedule as run (fields left unset follow the learner): min_size = "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import pytest
 from pydantic import ValidationError
 
@@ -116,14 +118,34 @@ def test_config_show_prints_what_launch_runs():
     runner = CliRunner()
     shown = runner.invoke(app, ["config", "show"])
     assert shown.exit_code == 0, shown.output
-    expected = dump_toml(load_config(None, ["actor.num_actors=2"], base="attn"))
-    assert shown.output.startswith(expected)
+    resolved = load_config(None, ["actor.num_actors=2"], base="attn")
+    assert dump_toml(resolved) in shown.output
+    # The preset's file comes first, provenance comments included, as TOML comments, so the
+    # whole output still loads as the resolved config.
+    assert "# preset attn (presets/attn.toml):" in shown.output
+    assert "# | # One deviation, measured: a variance floor of 0.1" in shown.output
+    assert RunConfig.model_validate(tomllib.loads(shown.output.split("# replay schedule")[0]))
+    assert tomllib.loads(shown.output.split("# replay schedule")[0]) == resolved.model_dump(
+        mode="json", exclude_none=True
+    )
     assert "min_size = 500, samples_per_insert = 32, error_window = 6400" in shown.output
     cartpole = runner.invoke(
         app, ["config", "show", "--preset", "cartpole", "--steps", "1234", "--actors", "3"]
     )
     assert cartpole.exit_code == 0, cartpole.output
     cfg = load_config(None, ["learner.total_steps=1234", "actor.num_actors=3"], base="cartpole")
-    assert cartpole.output.startswith(dump_toml(cfg))
+    assert dump_toml(cfg) in cartpole.output and "# preset cartpole" in cartpole.output
     bad = runner.invoke(app, ["config", "show", "--set", "learner.lr=-1"])
     assert bad.exit_code == 2 and "learner.lr: must be > 0 (got -1)" in bad.output
+
+
+def test_presets_are_files_with_their_provenance():
+    from adfq.config import PRESET_DIR, preset_text
+
+    assert sorted(p.stem for p in PRESET_DIR.glob("*.toml")) == sorted(PRESETS)
+    for name in PRESETS:
+        text = preset_text(name)
+        assert text.lstrip().startswith("#"), f"{name}: no provenance comment"
+        assert tomllib.loads(text) == PRESETS[name]
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset_text("nope")
