@@ -33,6 +33,7 @@ the inline trainer's come straight from its actor. ``sample`` returns the same l
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,10 @@ from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, R
 
 from adfq.config import ReplayConfig
 from services.plumbing.atomic import write_durably
+
+# TorchRL announces every storage it allocates at INFO, in colour, on its own stdout handler;
+# a service's console and log files keep only TorchRL's warnings.
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
 

@@ -36,6 +36,14 @@ def _transitions(n: int, start: int = 0, obs_dim: int = 4) -> TensorDict:
 # ---- replay ----------------------------------------------------------------------------------
 
 
+def test_replay_allocation_prints_nothing(capfd):
+    """TorchRL's coloured INFO line per storage stays out of consoles and logs."""
+    replay = ReplayCore(ReplayConfig(capacity=64), seed=0)
+    replay.add(_transitions(8))
+    out, err = capfd.readouterr()
+    assert "LazyTensorStorage" not in out + err and "\x1b[" not in out + err
+
+
 def test_uniform_sampler_is_uniform_and_seeded():
     replay = ReplayCore(ReplayConfig(capacity=8, min_size=1), seed=0)
     replay.add(_transitions(8))
