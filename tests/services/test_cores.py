@@ -5,6 +5,8 @@ evaluator (fixed seeds)."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -36,12 +38,19 @@ def _transitions(n: int, start: int = 0, obs_dim: int = 4) -> TensorDict:
 # ---- replay ----------------------------------------------------------------------------------
 
 
-def test_replay_allocation_prints_nothing(capfd):
-    """TorchRL's coloured INFO line per storage stays out of consoles and logs."""
-    replay = ReplayCore(ReplayConfig(capacity=64), seed=0)
-    replay.add(_transitions(8))
-    out, err = capfd.readouterr()
-    assert "LazyTensorStorage" not in out + err and "\x1b[" not in out + err
+def test_replay_allocation_prints_nothing():
+    """TorchRL's coloured INFO line per storage stays out of consoles and logs (a fresh
+    interpreter: pytest's own capture would hide what TorchRL's handler writes)."""
+    code = (
+        "import torch\n"
+        "from adfq.config import ReplayConfig\n"
+        "from services.replay.core import ReplayCore\n"
+        "from tests.services.test_cores import _transitions\n"
+        "ReplayCore(ReplayConfig(capacity=64), seed=0).add(_transitions(8))\n"
+        "print('done')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout == "done\n" and "\x1b[" not in out.stderr, out.stdout + out.stderr
 
 
 def test_uniform_sampler_is_uniform_and_seeded():
