@@ -8,6 +8,7 @@ the commands, so `adfq-train --help` answers at once.
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
 from typing import Annotated
 
@@ -238,26 +239,15 @@ def launch(
     )
 
 
-@app.command()
-def actor(
-    run_dir: RunDirOpt,
-    actor_id: Annotated[int, typer.Option("--actor-id", min=0, help="this actor's id")] = 0,
-    config: ConfigOpt = None,
-    overrides: SetOpt = None,
-    connect: ConnectOpt = None,
-    listen: ListenOpt = None,
-    mode: ModeOpt = "peer",
-    secrets: SecretsOpt = None,
-) -> None:
-    """Run one actor: step envs, stream transitions, follow the weights."""
-    _run_service("actor", run_dir, config, overrides, (connect, listen, mode), actor_id, secrets)
+ActorIdOpt = Annotated[int, typer.Option("--actor-id", min=0, help="this actor's id")]
 
 
 def _add_service_command(role: str, summary: str) -> None:
-    """Register `adfq-train <role>` for a service that takes only the common options."""
+    """Register `adfq-train <role>`: the common options, and `--actor-id` for the actor."""
 
     def command(
         run_dir: RunDirOpt,
+        actor_id: ActorIdOpt = 0,
         config: ConfigOpt = None,
         overrides: SetOpt = None,
         connect: ConnectOpt = None,
@@ -265,12 +255,18 @@ def _add_service_command(role: str, summary: str) -> None:
         mode: ModeOpt = "peer",
         secrets: SecretsOpt = None,
     ) -> None:
-        _run_service(role, run_dir, config, overrides, (connect, listen, mode), 0, secrets)
+        endpoints = (connect, listen, mode)
+        _run_service(role, run_dir, config, overrides, endpoints, actor_id, secrets)
 
+    if role != "actor":  # one replay, learner and evaluator per run: they take no --actor-id
+        signature = inspect.signature(command)
+        shown = [p for p in signature.parameters.values() if p.name != "actor_id"]
+        command.__signature__ = signature.replace(parameters=shown)  # type: ignore[attr-defined]
     command.__doc__ = summary
     app.command(role)(command)
 
 
+_add_service_command("actor", "Run one actor: step envs, stream transitions, follow the weights.")
 _add_service_command(
     "replay", "Run the replay service: store transitions, answer samples, snapshot."
 )
@@ -457,12 +453,11 @@ def version() -> None:
 
 
 def main() -> None:
-    """The console entry point: the Typer app, with a diverged run reported in one line."""
-    from services.learner.core import TrainingDiverged
-
+    """The console entry point: the Typer app, with a diverged run (``TrainingDiverged``, a
+    FloatingPointError naming the update and the config keys) reported in one line."""
     try:
         app()
-    except TrainingDiverged as err:
+    except FloatingPointError as err:
         typer.echo(f"adfq-train: {err}", err=True)
         raise SystemExit(1) from None
 
