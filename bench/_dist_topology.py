@@ -1,10 +1,11 @@
 """Process plumbing of `bench/distributed.py`: service subprocesses, their stats and CPU time.
 
 `start_service` runs a service exactly as a user does (`python -m services.cli <role> --run-dir
-D --connect <router>`), `stop_services` ends them with SIGTERM and waits (so learner checkpoints
-and replay snapshots are written as in a real shutdown). `StatsWatcher` keeps every stats
-message of a run (`stats/<role>/<id>`) with its wall-clock stamp, so a counter's rate over a
-measurement window comes from the services' own counters (`env_steps`, `inserted`, `step`).
+D --connect <router>`, the launcher's `service_argv`), `stop_services` ends them with SIGTERM and
+waits (so learner checkpoints and replay snapshots are written as in a real shutdown).
+`StatsWatcher` keeps every stats message of a run (`stats/<role>/<id>`) with its wall-clock
+stamp, so a counter's rate over a measurement window comes from the services' own counters
+(`env_steps`, `inserted`, `step`).
 `measure_window` samples the CPU time of each process (`/proc/<pid>/stat`, user + system, all
 threads) and of the whole machine (`/proc/stat`) at both ends of a window, which is how the
 benchmark says which process limits throughput. Thesis ch. 5 (the distributed deep ADFQ
@@ -16,19 +17,19 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import zenoh
 
 from adfq.config import RunConfig, dump_toml
 from services.plumbing import wire
 from services.plumbing.transport import Keys, subscribe
+from services.runners.launch import service_argv
 
 REPO = Path(__file__).resolve().parents[1]
 """The repository root: services run from here."""
@@ -59,6 +60,17 @@ def write_config(cfg: RunConfig, run_dir: Path) -> None:
     (run_dir / "config.toml").write_text(dump_toml(cfg))
 
 
+def child_io(log: IO[bytes]) -> dict[str, Any]:
+    """`subprocess` keywords of a benchmark child: run from the repository, output to `log`,
+    one OpenMP thread."""
+    return {
+        "cwd": REPO,
+        "stdout": log,
+        "stderr": subprocess.STDOUT,
+        "env": {**os.environ, "OMP_NUM_THREADS": "1"},
+    }
+
+
 @dataclass
 class Service:
     """One service subprocess."""
@@ -73,21 +85,11 @@ def start_service(role: str, service_id: str, run_dir: Path, connect: str) -> Se
 
     The log goes to `run_dir/logs/<role>-<id>.log`.
     """
-    argv = [sys.executable, "-m", "services.cli", role, "--run-dir", str(run_dir)]
-    argv += ["--connect", connect, "--listen", "tcp/127.0.0.1:0"]
-    if role == "actor":
-        argv += ["--actor-id", service_id]
+    argv = service_argv(role, service_id, run_dir, connect)
     log_path = run_dir / "logs" / f"{role}-{service_id}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "ab") as log:
-        proc = subprocess.Popen(
-            argv,
-            cwd=REPO,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-            start_new_session=True,
-        )
+        proc = subprocess.Popen(argv, **child_io(log), start_new_session=True)
     return Service(f"{role}/{service_id}", proc, log_path)
 
 

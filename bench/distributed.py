@@ -55,6 +55,7 @@ from _dist_topology import (
     Service,
     StatsWatcher,
     Window,
+    child_io,
     measure_window,
     start_service,
     stop_services,
@@ -102,22 +103,16 @@ class Budget:
     launch_steps: int
 
 
-QUICK = Budget(
-    inproc_s=2.0,
-    window_s=5.0,
-    settle_s=1.0,
-    inline_steps=800,
-    weights_messages=40,
-    launch_steps=5000,
-)
-DEFAULT = Budget(
-    inproc_s=4.0,
-    window_s=10.0,
-    settle_s=2.0,
-    inline_steps=2000,
-    weights_messages=80,
-    launch_steps=10000,
-)
+_BUDGETS = {  # field: (--quick, default)
+    "inproc_s": (2.0, 4.0),
+    "window_s": (5.0, 10.0),
+    "settle_s": (1.0, 2.0),
+    "inline_steps": (800, 2000),
+    "weights_messages": (40, 80),
+    "launch_steps": (5000, 10000),
+}
+QUICK = Budget(**{name: sizes[0] for name, sizes in _BUDGETS.items()})
+DEFAULT = Budget(**{name: sizes[1] for name, sizes in _BUDGETS.items()})
 WARMUP_MESSAGES = 5
 """Weights messages sent before the measured ones (link set-up, first-touch allocations)."""
 
@@ -536,15 +531,7 @@ class Bench:
         log_path = self.root / "bench-lag-launch.log"
         t0 = time.monotonic()
         with open(log_path, "wb") as log:
-            code = subprocess.run(
-                argv,
-                cwd=REPO,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "OMP_NUM_THREADS": "1"},
-                timeout=570,
-                check=False,
-            ).returncode
+            code = subprocess.run(argv, **child_io(log), timeout=570, check=False).returncode
         wall = time.monotonic() - t0
         if code != 0:
             raise RuntimeError(f"launch exited {code}; log: {log_path.read_text()[-2000:]}")
@@ -608,6 +595,13 @@ def _goal(q: float | None, goal: float) -> str:
     return "-" if q is None else ("yes" if q >= goal else "no")
 
 
+def system_rate(system: dict[str, Any]) -> Rate:
+    """Env steps/s into replay of one system window, and per CPU second of its services."""
+    w = system["window"]
+    cores = sum(w.cpu_cores[k] for k in w.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
+    return Rate(system["inserted"], per_cpu(system["inserted"], cores))
+
+
 def print_targets(bench: Bench) -> None:
     """The speed-up targets: figure, baseline, ratio (wall and per CPU second), goal."""
     r = bench.results
@@ -656,29 +650,25 @@ def print_targets(bench: Bench) -> None:
         )
     lb = r.get("learner_bound")
     if lb:
-        s, w = lb["system"], lb["system"]["window"]
-        cores = sum(w.cpu_cores[k] for k in w.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
         row(
             "env steps/s, learner-bound (CartPole, 1 update/step, 1 actor) vs inline",
-            Rate(s["inserted"], per_cpu(s["inserted"], cores)),
+            system_rate(lb["system"]),
             lb["inline"],
             0.95,
         )
     eb = r.get("env_bound")
     if eb:
         one, two = eb["system"][1], eb["system"][2]
-        w1, w2 = one["window"], two["window"]
         row(
             "actor service env steps/s (1 actor, actor-bound) vs ActorCore.step",
-            Rate(one["actors"][0], per_cpu(one["actors"][0], w1.cpu_cores["actor/0"])),
+            Rate(one["actors"][0], per_cpu(one["actors"][0], one["window"].cpu_cores["actor/0"])),
             eb["core"],
             0.85,
             eb.get("core_busy"),
         )
-        cores = sum(w2.cpu_cores[k] for k in w2.cpu_cores if k.split("/")[0] in SYSTEM_ROLES)
         row(
             "env steps/s, 2 actors, actor-bound (CartPole, train_freq 16) vs inline",
-            Rate(two["inserted"], per_cpu(two["inserted"], cores)),
+            system_rate(two),
             eb["inline"],
             1.6,
         )

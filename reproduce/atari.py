@@ -7,17 +7,19 @@ OpenAI-baselines Atari defaults) on a game through ale-py (``envs.atari``). The 
 needs a GPU (``--device cuda``) and days; ``--quick`` is a smoke run of a few hundred steps.
 
 Outputs in the run folder: ``fig5_5_<game>.png`` (returns), ``fig5_6_<game>.png`` (average
-predicted Q), ``results.md`` and ``results.json``. Top-level imports: stdlib + typer only.
+predicted Q), ``results.md`` and ``results.json``. Top-level imports stay light (stdlib, typer,
+``reproduce.jobs``).
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from reproduce.jobs import inline_run, report_run, run_folder
 
 __all__ = ["command", "run"]
 
@@ -55,23 +57,10 @@ def _config(game: str, algo: str, seed: int, steps: int, quick: bool, device: st
 
 
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
-    import torch
-
-    from services.runners.inline import train
-
     game, algo, seed, steps, quick, device = job
-    torch.set_num_threads(1)
     cfg = _config(game, algo, seed, steps, quick, device)
-    t0 = time.perf_counter()
-    history = train(cfg, progress=progress)
-    return {
-        "game": game,
-        "algo": algo,
-        "seed": seed,
-        "wall_s": time.perf_counter() - t0,
-        "updates": history.updates,
-        "evals": history.evals,
-    }
+    record, history = inline_run(cfg, {"game": game, "algo": algo, "seed": seed}, progress)
+    return {**record, "updates": history.updates, "evals": history.evals}
 
 
 def _plot(runs: list[dict[str, Any]], out: Path, game: str, algos: list[str]) -> None:
@@ -80,7 +69,7 @@ def _plot(runs: list[dict[str, Any]], out: Path, game: str, algos: list[str]) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from reproduce.cartpole import LABELS, _curves
+    from reproduce.cartpole import LABELS, curves
 
     rows = [{**r, "env": r["game"]} for r in runs]
     for key, fname, ylabel in (
@@ -89,7 +78,7 @@ def _plot(runs: list[dict[str, Any]], out: Path, game: str, algos: list[str]) ->
     ):
         fig, ax = plt.subplots(figsize=(6, 4.2))
         for algo in algos:
-            c = _curves(rows, game, algo, key)
+            c = curves(rows, game, algo, key)
             if c is None:
                 continue
             steps, mean, std = c
@@ -144,16 +133,11 @@ def run(
         raise ValueError(f"unknown algorithm {unknown}; choose from {list(ALGOS)}")
     if quick:
         seeds, steps = 1, min(steps, QUICK_STEPS)
-    out = (
-        Path(run_dir)
-        if run_dir
-        else Path("runs") / f"reproduce-atari-{game}-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
-    out.mkdir(parents=True, exist_ok=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from reproduce.cartpole import LABELS, _mean_std
+    from reproduce.cartpole import LABELS, mean_std
 
+    out = run_folder(run_dir, f"atari-{game}")
     runs = []
     bar = Progress(
         TextColumn("[bold]{task.description}"),
@@ -185,9 +169,7 @@ def run(
         final = [r["evals"][-1]["return_mean"] for r in rs]
         best = [max(e["return_mean"] for e in r["evals"]) for r in rs]
         q = [r["evals"][-1]["q_mean"] for r in rs]
-        lines.append(
-            f"| {LABELS[algo]} | {_mean_std(final)} | {_mean_std(best)} | {_mean_std(q)} |"
-        )
+        lines.append(f"| {LABELS[algo]} | {mean_std(final)} | {mean_std(best)} | {mean_std(q)} |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     return out
 
@@ -204,17 +186,5 @@ def command(
     device: Annotated[str, typer.Option("--device", help="learner device: cpu, cuda")] = "cpu",
 ) -> None:
     """Chapter-5 Atari protocol (Fig 5.5 / 5.6) on one game; --quick for a smoke run."""
-    try:
-        out = run(
-            game=game,
-            seeds=seeds,
-            steps=steps,
-            quick=quick,
-            run_dir=run_dir,
-            algos=[a.strip() for a in algos.split(",") if a.strip()],
-            device=device,
-        )
-    except (RuntimeError, ValueError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from err
-    typer.echo(f"results: {out / 'results.md'}")
+    options = dict(locals(), algos=[a.strip() for a in algos.split(",") if a.strip()])
+    report_run(run, options, (RuntimeError, ValueError))

@@ -16,19 +16,20 @@ window 6 as in the thesis), ``fig5_6_overestimation.png``, ``results.md`` (steps
 200, fraction of evaluations at 200 after that, final mean +- std, and the hyperparameters),
 ``results.json`` (every evaluation) and one resolved ``config-<env>-<algo>.toml`` per setup.
 
-Top-level imports stay light (stdlib + typer) so the CLI starts at once.
+Top-level imports stay light (stdlib, typer, ``reproduce.jobs``) so the CLI starts at once.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-__all__ = ["ALGOS", "ENVS", "command", "run", "summarise"]
+from reproduce.jobs import inline_run, report_run, run_folder, run_jobs
+
+__all__ = ["ALGOS", "ENVS", "LABELS", "command", "curves", "mean_std", "run", "summarise"]
 
 ALGOS: dict[str, dict[str, str]] = {
     "adfq-egreedy": {"algo.kind": "adfq", "algo.policy": "egreedy"},
@@ -63,22 +64,10 @@ def _config(env: str, algo: str, seed: int, steps: int, quick: bool, eval_every:
 
 
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
-    import torch
-
-    from services.runners.inline import train
-
     env, algo, seed, steps, quick, eval_every = job
-    torch.set_num_threads(1)
     cfg = _config(env, algo, seed, steps, quick, eval_every)
-    t0 = time.perf_counter()
-    history = train(cfg, progress=progress)
-    return {
-        "env": env,
-        "algo": algo,
-        "seed": seed,
-        "wall_s": time.perf_counter() - t0,
-        "evals": [{k: v for k, v in e.items()} for e in history.evals],
-    }
+    record, history = inline_run(cfg, {"env": env, "algo": algo, "seed": seed}, progress)
+    return {**record, "evals": [{k: v for k, v in e.items()} for e in history.evals]}
 
 
 def summarise(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
@@ -107,7 +96,8 @@ def summarise(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any
     return out
 
 
-def _mean_std(values: list[float]) -> str:
+def mean_std(values: list[float]) -> str:
+    """Mean ± std to one decimal, or a dash for no values."""
     import numpy as np
 
     if not values:
@@ -124,9 +114,9 @@ def _table(summary: dict[tuple[str, str], dict[str, Any]]) -> str:
     for (env, algo), s in summary.items():
         firsts = [f for f in s["first"] if f is not None]
         stays = [f for f in s["stay"] if f is not None]
-        first = f"{_mean_std(firsts)} ({len(firsts)}/{len(s['first'])})"
+        first = f"{mean_std(firsts)} ({len(firsts)}/{len(s['first'])})"
         stay = f"{sum(stays) / len(stays):.2f}" if stays else "—"
-        lines.append(f"| {env} | {LABELS[algo]} | {first} | {stay} | {_mean_std(s['final'])} |")
+        lines.append(f"| {env} | {LABELS[algo]} | {first} | {stay} | {mean_std(s['final'])} |")
     return "\n".join(lines)
 
 
@@ -144,7 +134,8 @@ def _smooth(y, window: int = 6):
     )
 
 
-def _curves(runs, env, algo, key):
+def curves(runs, env, algo, key):
+    """(steps, mean, std) of the smoothed `key` over the seeds of (env, algo); None if none ran."""
     import numpy as np
 
     rs = [r for r in runs if r["env"] == env and r["algo"] == algo and r["evals"]]
@@ -165,7 +156,7 @@ def _plots(runs: list[dict[str, Any]], out: Path, envs: list[str], algos: list[s
     fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4.2), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         for algo in algos:
-            c = _curves(runs, env, algo, "return_mean")
+            c = curves(runs, env, algo, "return_mean")
             if c is None:
                 continue
             steps, mean, std = c
@@ -184,8 +175,8 @@ def _plots(runs: list[dict[str, Any]], out: Path, envs: list[str], algos: list[s
     fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4.2), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         for i, algo in enumerate(algos):
-            q = _curves(runs, env, algo, "q_mean")
-            g = _curves(runs, env, algo, "discounted_return_mean")
+            q = curves(runs, env, algo, "q_mean")
+            g = curves(runs, env, algo, "discounted_return_mean")
             if q is None or g is None:
                 continue
             color = f"C{i}"
@@ -266,20 +257,13 @@ def run(
         seeds, steps = 1, min(steps, 3000)
     if seeds < 1 or steps < 1 or workers < 1:
         raise ValueError("seeds, steps and workers must be >= 1")
-    out = (
-        Path(run_dir)
-        if run_dir
-        else Path("runs") / f"reproduce-cartpole-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
-    out.mkdir(parents=True, exist_ok=True)
+    out = run_folder(run_dir, "cartpole")
     for env in envs:
         for algo in algos:
             (out / f"config-{env}-{algo}.toml").write_text(
                 dump_toml(_config(env, algo, 0, steps, quick, eval_every))
             )
     jobs = [(e, a, s, steps, quick, eval_every) for e in envs for a in algos for s in range(seeds)]
-    from reproduce.jobs import run_jobs
-
     runs = run_jobs(_one, jobs, workers, "reproduce cartpole (runs)", progress)
     (out / "results.json").write_text(json.dumps(runs, indent=1))
     _plots(runs, out, envs, algos)
@@ -295,7 +279,7 @@ def run(
         "",
         _hyperparameters(cfg),
         "",
-        f"Wall time per run (s): {_mean_std([r['wall_s'] for r in runs])}.",
+        f"Wall time per run (s): {mean_std([r['wall_s'] for r in runs])}.",
     ]
     (out / "results.md").write_text("\n".join(text) + "\n")
     return out
@@ -319,18 +303,9 @@ def command(
 ) -> None:
     """Fig 5.3 / 5.6: ADFQ (egreedy, TS), DQN and Double DQN on deterministic and stochastic
     CartPole; writes PNGs and results.md."""
-    try:
-        out = run(
-            seeds=seeds,
-            steps=steps,
-            quick=quick,
-            run_dir=run_dir,
-            algos=[a.strip() for a in algos.split(",") if a.strip()],
-            envs=[e.strip() for e in envs.split(",") if e.strip()],
-            eval_every=eval_every,
-            workers=workers,
-        )
-    except ValueError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from err
-    typer.echo(f"results: {out / 'results.md'}")
+    options = dict(
+        locals(),
+        algos=[a.strip() for a in algos.split(",") if a.strip()],
+        envs=[e.strip() for e in envs.split(",") if e.strip()],
+    )
+    report_run(run, options)

@@ -1,16 +1,22 @@
-"""The one seeds x workers runner of the reproductions: run a picklable ``fn`` on every job,
-here or in ``workers`` spawned processes (each single-threaded torch), with a rich progress bar.
+"""What the reproductions share: the one seeds x workers runner, one inline training run, the
+run folder and the tail of every ``reproduce`` command.
 
-Results come back in job order. ``fn`` must be a module-level function (spawned workers import
-it by name) taking one job and returning something picklable.
+``run_jobs`` runs a picklable ``fn`` on every job, here or in ``workers`` spawned processes
+(each single-threaded torch), with a rich progress bar. Results come back in job order. ``fn``
+must be a module-level function (spawned workers import it by name) taking one job and
+returning something picklable.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["run_jobs"]
+import typer
+
+__all__ = ["run_jobs", "inline_run", "run_folder", "report_run"]
 
 Job = TypeVar("Job")
 
@@ -58,3 +64,49 @@ def run_jobs(
                 results.append(result)
                 bar.advance(task)
     return results
+
+
+def inline_run(
+    cfg: Any, labels: dict[str, Any], progress: Any = False
+) -> tuple[dict[str, Any], Any]:
+    """Train ``cfg`` with the inline trainer on one torch thread.
+
+    Returns:
+        (``labels`` with the run's ``wall_s`` added, the trainer's history).
+    """
+    import torch
+
+    from services.runners.inline import train
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    history = train(cfg, progress=progress)
+    return {**labels, "wall_s": time.perf_counter() - t0}, history
+
+
+def run_folder(run_dir: str | Path | None, name: str) -> Path:
+    """``run_dir``, or by default ``runs/reproduce-<name>-<timestamp>/``; created."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(run_dir) if run_dir else Path("runs") / f"reproduce-{name}-{stamp}"
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def report_run(
+    run: Callable[..., Path],
+    options: dict[str, Any],
+    errors: tuple[type[Exception], ...] = (ValueError,),
+) -> None:
+    """The tail of a ``reproduce`` command: ``run(**options)``, then where results.md is.
+
+    Args:
+        run: the reproduction's ``run``.
+        options: its keyword arguments (a command passes its own options, ``locals()``).
+        errors: what exits 2 with its message instead of a traceback.
+    """
+    try:
+        out = run(**options)
+    except errors as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from err
+    typer.echo(f"results: {out / 'results.md'}")

@@ -15,7 +15,7 @@ out, as Fig 3.6), ``results.md`` (every setting, our numbers beside the thesis's
 stand-up, TinyRenderer frames). ``--quick`` is a smoke run: 40 learning steps, 3 trials, a
 12-step limit.
 
-Top-level imports stay light (stdlib + typer) so the CLI starts at once.
+Top-level imports stay light (stdlib, typer, ``reproduce.jobs``) so the CLI starts at once.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from reproduce.jobs import report_run, run_folder, run_jobs
 
 __all__ = ["METHODS", "command", "run"]
 
@@ -313,17 +315,10 @@ def run(
             starts[: QUICK["trials"]],
             QUICK["max_steps"],
         )
-    out = (
-        Path(run_dir)
-        if run_dir
-        else Path("runs") / f"reproduce-standup-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
-    out.mkdir(parents=True, exist_ok=True)
+    out = run_folder(run_dir, "standup")
     jobs = [(m, s, steps, starts, sim, str(path)) for m in METHODS for s in range(seeds)]
     jobs.append((MANUAL, 0, 0, starts, sim, str(path)))
     t0 = time.perf_counter()
-    from reproduce.jobs import run_jobs
-
     runs = run_jobs(_job, jobs, workers, "reproduce standup (learn + evaluate)", progress)
     (out / "results.json").write_text(json.dumps(runs, indent=1))
     _figure(runs, out, seed=0)
@@ -370,16 +365,4 @@ def command(
 ) -> None:
     """Fig 3.6: LS, non-LS(28), non-LS(46), tabular ADFQ and the manual motion standing up
     from 15 fallen poses; writes a PNG, results.md and a GIF."""
-    try:
-        out = run(
-            seeds=seeds,
-            steps=steps,
-            quick=quick,
-            run_dir=run_dir,
-            workers=workers,
-            clusters=clusters,
-        )
-    except ValueError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from err
-    typer.echo(f"results: {out / 'results.md'}")
+    report_run(run, locals())

@@ -32,6 +32,8 @@ from typing import Annotated, Any
 
 import typer
 
+from reproduce.jobs import report_run, run_jobs
+
 __all__ = ["chapter6_config", "chapter7_config", "command", "run"]
 
 EVAL_EPS = 0.05
@@ -167,7 +169,6 @@ def _train_all(
     from safetensors.torch import load_file
 
     from adfq.config import dump_toml
-    from reproduce.jobs import run_jobs
 
     jobs = [(dump_toml(c), str(out)) for c in configs]
     done = run_jobs(_train_saved, jobs, workers, "reproduce tracking (train)", progress)
@@ -407,7 +408,7 @@ def command(
         int, typer.Option("--chapter", min=6, max=7, help="7: ATTN protocols; 6: v0 domains.")
     ] = 7,
     seeds: Annotated[int, typer.Option("--seeds", min=1, help="Models per configuration.")] = 3,
-    steps: Annotated[
+    total_steps: Annotated[
         int | None, typer.Option("--steps", min=1, help="Env steps per model (30 000 / 10 000).")
     ] = None,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Episodes per set.")] = 10,
@@ -430,16 +431,4 @@ def command(
     ] = 0.5,
 ) -> None:
     """Reproduce the target tracking results (Fig 7.5, 7.8, 7.10 or Fig 6.2)."""
-    out = run(
-        chapter=chapter,
-        seeds=seeds,
-        total_steps=steps,
-        episodes=episodes,
-        quick=quick,
-        two_target=two_target,
-        train_freq=train_freq,
-        run_dir=run_dir,
-        workers=workers,
-        planner_budget=planner_budget,
-    )
-    typer.echo(f"results: {out / 'results.md'}")
+    report_run(run, locals(), errors=())

@@ -3,9 +3,9 @@
 `ADFQAgent` (ADFQ and Fast ADFQ through `adfq.core`), `QLearningAgent`,
 `DoubleQAgent`, `KTDQAgent` keep [B, S, A] tables for B seeds and update all
 seeds with one vectorised step; `policy_iteration` gives the Q* they are
-scored against; `first_reward_init` is the author's initial-mean rule.
-Nothing here knows about environments: inputs are tensors
-and arrays.
+scored against; `first_reward_init` is the author's initial-mean rule;
+`loops` holds the experiments' learning and evaluation loops. Nothing here
+knows about environments: inputs are tensors, arrays and duck-typed models.
 """
 
 from __future__ import annotations

@@ -31,18 +31,45 @@ of `adfq.tabular.initial`); states flagged in `terminal_states` start at 0.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import torch
 
 from adfq.core import adfq_update, fast_adfq_update
 from adfq.tabular import exploration
 
-__all__ = ["TabularAgent", "ADFQAgent", "QLearningAgent", "DoubleQAgent"]
+__all__ = ["TabularAgent", "Transition", "ADFQAgent", "QLearningAgent", "DoubleQAgent"]
+
+_RANGE_RULES = {
+    "> 0": lambda v: v > 0,
+    ">= 0": lambda v: v >= 0,
+    ">= 1": lambda v: v >= 1,
+    ">= 2": lambda v: v >= 2,
+    "in [0, 1)": lambda v: 0.0 <= v < 1.0,
+    "in [0, 1]": lambda v: 0.0 <= v <= 1.0,
+}
 
 
-def _positive(name: str, value: float) -> float:
-    if not value > 0:
-        raise ValueError(f"{name}: must be > 0 (got {value})")
-    return float(value)
+def check_range(name: str, value: Any, rule: str) -> Any:
+    """`value` if it obeys `rule` (a key of `_RANGE_RULES`, e.g. ">= 0"); else a ValueError.
+
+    Raises:
+        ValueError: "<name>: must be <rule> (got <value>)".
+    """
+    if not _RANGE_RULES[rule](value):
+        raise ValueError(f"{name}: must be {rule} (got {value})")
+    return value
+
+
+class Transition(NamedTuple):
+    """One checked transition per seed, as `TabularAgent.update` hands it to `_update`."""
+
+    state: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    next_state: torch.Tensor
+    terminal: torch.Tensor
+    u: torch.Tensor | None
 
 
 def _initial_table(
@@ -78,10 +105,14 @@ class TabularAgent:
         num_actions: A.
         gamma: discount in [0, 1).
         exploration: name of the behaviour rule (each subclass lists its own).
+        epsilon: epsilon of the epsilon-greedy rule, in [0, 1].
         dtype: floating dtype of the tables.
 
     Raises:
         ValueError: on a non-positive size, gamma outside [0, 1) or an unknown exploration.
+
+    A subclass passes these on (as `*sizes, **common`), keeps its tables and implements
+    `_update`, which `update` calls after checking the shapes.
     """
 
     #: Exploration rules a subclass accepts.
@@ -100,25 +131,16 @@ class TabularAgent:
         epsilon: float = 0.1,
         dtype: torch.dtype = torch.float64,
     ) -> None:
-        for name, value in (("num_seeds", num_seeds), ("num_states", num_states)):
-            if value < 1:
-                raise ValueError(f"{name}: must be >= 1 (got {value})")
-        if num_actions < 2:
-            raise ValueError(f"num_actions: must be >= 2 (got {num_actions})")
-        if not 0.0 <= gamma < 1.0:
-            raise ValueError(f"gamma: must be in [0, 1) (got {gamma})")
+        self.num_seeds = check_range("num_seeds", num_seeds, ">= 1")
+        self.num_states = check_range("num_states", num_states, ">= 1")
+        self.num_actions = check_range("num_actions", num_actions, ">= 2")
+        self.gamma = float(check_range("gamma", gamma, "in [0, 1)"))
         if exploration not in self.explorations:
             raise ValueError(
                 f"exploration: must be one of {self.explorations} (got {exploration!r})"
             )
-        if not 0.0 <= epsilon <= 1.0:
-            raise ValueError(f"epsilon: must be in [0, 1] (got {epsilon})")
-        self.num_seeds = num_seeds
-        self.num_states = num_states
-        self.num_actions = num_actions
-        self.gamma = float(gamma)
         self.exploration = exploration
-        self.epsilon = float(epsilon)
+        self.epsilon = float(check_range("epsilon", epsilon, "in [0, 1]"))
         self.dtype = dtype
         self._rows = torch.arange(num_seeds)
 
@@ -187,7 +209,17 @@ class TabularAgent:
             terminal: [B] bool, True where s' is terminal (no bootstrap).
             u: [B, update_noise_width] uniforms ([B] when the width is 1); required by
                 agents with `needs_update_noise`.
+
+        Raises:
+            ValueError: a tensor not of shape [B], or `u` missing where it is needed.
         """
+        self._check_batch(
+            state=state, action=action, reward=reward, next_state=next_state, terminal=terminal
+        )
+        self._update(Transition(state, action, reward.to(self.dtype), next_state, terminal, u))
+
+    def _update(self, t: Transition) -> None:
+        """The agent's own update, on a checked transition (reward in the tables' dtype)."""
         raise NotImplementedError
 
 
@@ -219,13 +251,8 @@ class ADFQAgent(TabularAgent):
 
     def __init__(
         self,
-        num_seeds: int,
-        num_states: int,
-        num_actions: int,
-        gamma: float,
-        *,
+        *sizes: Any,
         exploration: str = "ts",
-        epsilon: float = 0.1,
         init_mean: float | torch.Tensor = 0.001,
         init_var: float = 100.0,
         var_floor: float = 1e-5,
@@ -235,32 +262,18 @@ class ADFQAgent(TabularAgent):
         replay_batch: int = 20,
         terminal_states: torch.Tensor | None = None,
         fast: bool = False,
-        dtype: torch.dtype = torch.float64,
+        **common: Any,
     ) -> None:
-        super().__init__(
-            num_seeds,
-            num_states,
-            num_actions,
-            gamma,
-            exploration=exploration,
-            epsilon=epsilon,
-            dtype=dtype,
-        )
-        _positive("init_var", init_var)
-        self.var_floor = _positive("var_floor", var_floor)
-        if noise_var < 0:
-            raise ValueError(f"noise_var: must be >= 0 (got {noise_var})")
-        if replay_size < 0:
-            raise ValueError(f"replay_size: must be >= 0 (got {replay_size})")
-        if replay_batch < 1:
-            raise ValueError(f"replay_batch: must be >= 1 (got {replay_batch})")
-        self.noise_var = float(noise_var)
+        super().__init__(*sizes, exploration=exploration, **common)
+        check_range("init_var", init_var, "> 0")
+        self.var_floor = float(check_range("var_floor", var_floor, "> 0"))
+        self.noise_var = float(check_range("noise_var", noise_var, ">= 0"))
         self.noise_decay = bool(noise_decay)
-        self.replay_size = int(replay_size)
-        self.replay_batch = int(replay_batch)
+        self.replay_size = int(check_range("replay_size", replay_size, ">= 0"))
+        self.replay_batch = int(check_range("replay_batch", replay_batch, ">= 1"))
         self.update_noise_width = self.replay_batch if self.replay_size else 0
         self.fast = fast
-        shape = (num_seeds, num_states, num_actions)
+        shape, dtype = (self.num_seeds, self.num_states, self.num_actions), self.dtype
         self.means = _initial_table(shape, init_mean, terminal_states, dtype)
         self.variances = torch.full(shape, max(float(init_var), var_floor), dtype=dtype)
         self.visits = torch.zeros(shape, dtype=dtype)
@@ -288,15 +301,13 @@ class ADFQAgent(TabularAgent):
         return torch.full_like(visits, self.noise_var)
 
     def _replay_batch(
-        self,
-        state: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_state: torch.Tensor,
-        terminal: torch.Tensor,
-        u: torch.Tensor,
+        self, t: Transition, u: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Store the transitions, then draw [B, K] (reward, next_state, terminal) of each (s, a)."""
+        """Store the transitions, then draw [B, K] (reward, next_state, terminal) of each (s, a).
+
+        `u` is [B, K]: the uniforms that pick the K stored transitions.
+        """
+        state, action, reward, next_state, terminal, _ = t
         rows = self._rows
         count = self._mem_count[rows, state, action]
         slot = count % self.replay_size
@@ -312,25 +323,15 @@ class ADFQAgent(TabularAgent):
             self._mem_terminal[rows, state, action].gather(1, idx),
         )
 
-    def update(
-        self,
-        state: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_state: torch.Tensor,
-        terminal: torch.Tensor,
-        u: torch.Tensor | None = None,
-    ) -> None:
-        self._check_batch(
-            state=state, action=action, reward=reward, next_state=next_state, terminal=terminal
-        )
+    def _update(self, t: Transition) -> None:
+        """The posterior of each seed's (s, a) (ADFQ or Fast ADFQ), over replay where it is on."""
+        state, action, reward, next_state, terminal, u = t
         rows = self._rows
         step = fast_adfq_update if self.fast else adfq_update
         self.visits[rows, state, action] += 1.0
         noise = self.td_noise(self.visits[rows, state, action])
         prior_mean = self.means[rows, state, action]
         prior_var = self.variances[rows, state, action]
-        reward = reward.to(self.dtype)
         if not self.replay_size:
             mean, var = step(
                 prior_mean,
@@ -351,9 +352,7 @@ class ADFQAgent(TabularAgent):
                 raise ValueError(
                     f"u: replay needs [B, replay_batch] = {list(want)} uniforms, got {got}"
                 )
-            r_k, next_k, term_k = self._replay_batch(
-                state, action, reward, next_state, terminal, u.reshape(want)
-            )
+            r_k, next_k, term_k = self._replay_batch(t, u.reshape(want))
             # All K posteriors start from the same prior (the author's batch update), and
             # their average mean and average (floored) variance become the new belief.
             mean, var = step(
@@ -389,37 +388,21 @@ class QLearningAgent(TabularAgent):
 
     def __init__(
         self,
-        num_seeds: int,
-        num_states: int,
-        num_actions: int,
-        gamma: float,
-        *,
-        exploration: str = "eps",
-        epsilon: float = 0.1,
+        *sizes: Any,
+        init_value: float | torch.Tensor = 0.001,
+        terminal_states: torch.Tensor | None = None,
         temperature: float = 0.1,
         alpha0: float = 0.5,
         n0: float = 100.0,
-        init_value: float | torch.Tensor = 0.001,
-        terminal_states: torch.Tensor | None = None,
-        dtype: torch.dtype = torch.float64,
+        **common: Any,
     ) -> None:
-        super().__init__(
-            num_seeds,
-            num_states,
-            num_actions,
-            gamma,
-            exploration=exploration,
-            epsilon=epsilon,
-            dtype=dtype,
-        )
-        self.temperature = _positive("temperature", temperature)
-        self.alpha0 = _positive("alpha0", alpha0)
-        if n0 < 0:
-            raise ValueError(f"n0: must be >= 0 (got {n0})")
-        self.n0 = float(n0)
-        shape = (num_seeds, num_states, num_actions)
-        self.q = _initial_table(shape, init_value, terminal_states, dtype)
-        self.visits = torch.zeros(shape, dtype=dtype)
+        super().__init__(*sizes, **common)
+        self.temperature = float(check_range("temperature", temperature, "> 0"))
+        self.alpha0 = float(check_range("alpha0", alpha0, "> 0"))
+        self.n0 = float(check_range("n0", n0, ">= 0"))
+        shape = (self.num_seeds, self.num_states, self.num_actions)
+        self.q = _initial_table(shape, init_value, terminal_states, self.dtype)
+        self.visits = torch.zeros(shape, dtype=self.dtype)
 
     def q_means(self) -> torch.Tensor:
         return self.q
@@ -434,22 +417,13 @@ class QLearningAgent(TabularAgent):
         self._check_batch(state=state)
         return exploration.boltzmann(self._values_for_action(state), u, self.temperature)
 
-    def update(
-        self,
-        state: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_state: torch.Tensor,
-        terminal: torch.Tensor,
-        u: torch.Tensor | None = None,
-    ) -> None:
-        self._check_batch(
-            state=state, action=action, reward=reward, next_state=next_state, terminal=terminal
-        )
+    def _update(self, t: Transition) -> None:
+        """Q(s, a) towards r + gamma max_b Q(s', b) at the visit-count learning rate."""
+        state, action, reward, next_state, terminal, _ = t
         rows = self._rows
         self.visits[rows, state, action] += 1.0
         bootstrap = torch.where(terminal, 0.0, self.q[rows, next_state].max(-1).values)
-        target = reward.to(self.dtype) + self.gamma * bootstrap
+        target = reward + self.gamma * bootstrap
         old = self.q[rows, state, action]
         alpha = self.learning_rate(self.visits[rows, state, action])
         self.q[rows, state, action] = old + alpha * (target - old)
@@ -465,8 +439,8 @@ class DoubleQAgent(QLearningAgent):
 
     update_noise_width = 1
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         self.q_b = self.q.clone()
         self.visits_b = torch.zeros_like(self.visits)
 
@@ -476,27 +450,14 @@ class DoubleQAgent(QLearningAgent):
     def _values_for_action(self, state: torch.Tensor) -> torch.Tensor:
         return 0.5 * (self.q[self._rows, state] + self.q_b[self._rows, state])
 
-    def update(
-        self,
-        state: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_state: torch.Tensor,
-        terminal: torch.Tensor,
-        u: torch.Tensor | None = None,
-    ) -> None:
+    def _update(self, t: Transition) -> None:
+        """The coin's table towards r + gamma Q_other(s', argmax of the coin's table at s')."""
+        state, action, reward, next_state, terminal, u = t
         if u is None:
             raise ValueError("u: DoubleQAgent.update needs [B] uniforms to pick the table")
         if u.dim() == 2:
             u = u[:, 0]
-        self._check_batch(
-            state=state,
-            action=action,
-            reward=reward,
-            next_state=next_state,
-            terminal=terminal,
-            u=u,
-        )
+        self._check_batch(u=u)
         rows = self._rows
         pick_a = u < 0.5
         # Per seed, the coin decides which table is updated and which evaluates;
@@ -506,7 +467,7 @@ class DoubleQAgent(QLearningAgent):
         ev_next = torch.where(pick_a[:, None], next_b, next_a)
         best = upd_next.argmax(-1)
         bootstrap = torch.where(terminal, 0.0, ev_next[rows, best])
-        target = reward.to(self.dtype) + self.gamma * bootstrap
+        target = reward + self.gamma * bootstrap
         old = torch.where(pick_a, self.q[rows, state, action], self.q_b[rows, state, action])
         visits = torch.where(
             pick_a, self.visits[rows, state, action], self.visits_b[rows, state, action]

@@ -36,10 +36,12 @@ P_n = 1, no evolution noise (P_v = 0, a stationary target), kappa = 0.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 from adfq.tabular import exploration
-from adfq.tabular.agents import TabularAgent, _positive
+from adfq.tabular.agents import TabularAgent, Transition, check_range
 
 __all__ = ["KTDQAgent"]
 
@@ -64,41 +66,24 @@ class KTDQAgent(TabularAgent):
 
     def __init__(
         self,
-        num_seeds: int,
-        num_states: int,
-        num_actions: int,
-        gamma: float,
-        *,
+        *sizes: Any,
         exploration: str = "active",
-        epsilon: float = 0.1,
         init_var: float = 10.0,
         obs_noise: float = 1.0,
         evolution_var: float = 0.0,
         kappa: float = 0.0,
-        dtype: torch.dtype = torch.float64,
+        **common: Any,
     ) -> None:
-        super().__init__(
-            num_seeds,
-            num_states,
-            num_actions,
-            gamma,
-            exploration=exploration,
-            epsilon=epsilon,
-            dtype=dtype,
-        )
-        _positive("init_var", init_var)
-        self.obs_noise = _positive("obs_noise", obs_noise)
-        if evolution_var < 0:
-            raise ValueError(f"evolution_var: must be >= 0 (got {evolution_var})")
-        if kappa < 0:
-            raise ValueError(f"kappa: must be >= 0 (got {kappa})")
-        self.evolution_var = float(evolution_var)
-        self.kappa = float(kappa)
-        p = num_states * num_actions
+        super().__init__(*sizes, exploration=exploration, **common)
+        check_range("init_var", init_var, "> 0")
+        self.obs_noise = float(check_range("obs_noise", obs_noise, "> 0"))
+        self.evolution_var = float(check_range("evolution_var", evolution_var, ">= 0"))
+        self.kappa = float(check_range("kappa", kappa, ">= 0"))
+        p = self.num_states * self.num_actions
         self.num_params = p
-        self.theta = torch.zeros(num_seeds, p, dtype=dtype)
-        eye = torch.eye(p, dtype=dtype)
-        self.cov = (float(init_var) * eye).expand(num_seeds, p, p).clone()
+        self.theta = torch.zeros(self.num_seeds, p, dtype=self.dtype)
+        eye = torch.eye(p, dtype=self.dtype)
+        self.cov = (float(init_var) * eye).expand(self.num_seeds, p, p).clone()
         self._diag = torch.arange(p)
 
     def q_means(self) -> torch.Tensor:
@@ -120,18 +105,9 @@ class KTDQAgent(TabularAgent):
         """g(z) = z_0 - gamma_eff * max_b z_{1+b} for z [..., B, d]."""
         return z[..., 0] - gamma_eff * z[..., 1:].max(-1).values
 
-    def update(
-        self,
-        state: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_state: torch.Tensor,
-        terminal: torch.Tensor,
-        u: torch.Tensor | None = None,
-    ) -> None:
-        self._check_batch(
-            state=state, action=action, reward=reward, next_state=next_state, terminal=terminal
-        )
+    def _update(self, t: Transition) -> None:
+        """One prediction and unscented correction of each seed's filter (module docstring)."""
+        state, action, reward, next_state, terminal, _ = t
         n_b, n_a, p = self.num_seeds, self.num_actions, self.num_params
         if self.evolution_var > 0:
             self.cov[:, self._diag, self._diag] += self.evolution_var
@@ -177,7 +153,7 @@ class KTDQAgent(TabularAgent):
         )
         p_thr = w_j * spread * torch.einsum("bjp,bj->bp", s_t, g_plus - g_minus)  # [B, p]
         gain = p_thr / p_r[:, None]
-        innovation = reward.to(self.dtype) - r_hat
+        innovation = reward - r_hat
         self.theta += gain * innovation[:, None]
         # P -= K P_r K^T, written as K P_thetar^T (P_thetar = K P_r): one batched rank-one update.
         self.cov.baddbmm_(gain[:, :, None], p_thr[:, None, :], alpha=-1.0)

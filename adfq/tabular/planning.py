@@ -58,10 +58,7 @@ def policy_evaluation(
     """Exact value V^pi of a deterministic policy, by one linear solve.
 
     Args:
-        p: [S, A, S] transition probabilities.
-        r: [S, A, S] expected rewards.
-        gamma: discount in [0, 1).
-        terminal: [S] bool absorbing zero-value states.
+        p, r, gamma, terminal: the model, as in `policy_iteration`.
         policy: [S] int action per state.
 
     Returns:

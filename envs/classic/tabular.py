@@ -99,28 +99,24 @@ class TabularModel:
         """Number of actions A."""
         return int(self.next_state.shape[1])
 
-    @cached_property
-    def transition(self) -> np.ndarray:
-        """[S, A, S] probability P[s, a, s'] of each next state."""
+    def _by_next_state(self, weights: np.ndarray) -> np.ndarray:
+        """[S, A, S] sum of `weights` [S, A, K] over the outcomes that lead to each next state."""
         s, a, k = self.next_state.shape
         out = np.zeros((s, a, s))
         rows, cols = np.meshgrid(np.arange(s), np.arange(a), indexing="ij")
         for j in range(k):
-            np.add.at(out, (rows, cols, self.next_state[:, :, j]), self.prob[:, :, j])
+            np.add.at(out, (rows, cols, self.next_state[:, :, j]), weights[:, :, j])
         return out
+
+    @cached_property
+    def transition(self) -> np.ndarray:
+        """[S, A, S] probability P[s, a, s'] of each next state."""
+        return self._by_next_state(self.prob)
 
     @cached_property
     def expected_reward(self) -> np.ndarray:
         """[S, A, S] expected reward R[s, a, s'] given the transition (0 where P = 0)."""
-        s, a, k = self.next_state.shape
-        total = np.zeros((s, a, s))
-        rows, cols = np.meshgrid(np.arange(s), np.arange(a), indexing="ij")
-        for j in range(k):
-            np.add.at(
-                total,
-                (rows, cols, self.next_state[:, :, j]),
-                self.prob[:, :, j] * self.reward[:, :, j],
-            )
+        total = self._by_next_state(self.prob * self.reward)
         p = self.transition
         return np.divide(total, p, out=np.zeros_like(total), where=p > 0)
 

@@ -12,6 +12,7 @@ B) (``fit_clusters``). Each centroid z_k becomes one representative pose: its jo
 is the action's goal and its (φ, θ) the goal attitude of reward term ξ5. The stand pose is
 appended as the shared finalizing action.
 
+``collect_falls`` is the collection loop it shares with ``fitting.collect_random_motion``.
 ``load_cluster_poses()`` reads the shipped default artifact (``data/clusters_default.json``,
 written by ``python -m envs.standup.clusters``) without scikit-learn; pass the result as
 ``StandupPoseEnv(poses=...)``.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -58,31 +60,59 @@ def collect_poses(
         u ``[n, N_JOINTS + 2]``: joint angles, roll, pitch after the fall and after every move.
     """
     env = StandupPoseEnv(config=config)
-    rng = np.random.default_rng(seed)
-    rows: list[np.ndarray] = []
     try:
-        for episode in range(episodes):
-            side = "prone" if episode % 2 == 0 else "supine"
-            env.reset(seed=seed * 100_003 + episode, options={"side": side})
-            plan = M_F if side == "prone" else M_B
-            progress = 0
-            rows.append(_u(env))
-            for _ in range(config.max_steps):
-                if rng.random() < follow_probability:
-                    goal = plan[min(progress, len(plan) - 1)]
-                    progress += 1
-                else:
-                    goal = REPRESENTATIVE_POSES[int(rng.integers(len(REPRESENTATIVE_POSES)))]
-                env.move_to(goal.q + rng.normal(0.0, noise, N_JOINTS))
-                rows.append(_u(env))
-                if env.is_standing():
-                    break
+        return collect_falls(
+            env, episodes, seed, config.max_steps, follow_probability, random_key_pose, noise
+        )
     finally:
         env.close()
+
+
+def random_key_pose(rng: np.random.Generator, env: StandupPoseEnv) -> np.ndarray:
+    """The joint angles of a uniformly drawn representative pose."""
+    return REPRESENTATIVE_POSES[int(rng.integers(len(REPRESENTATIVE_POSES)))].q
+
+
+def collect_falls(
+    env: StandupPoseEnv,
+    episodes: int,
+    seed: int,
+    moves: int,
+    follow_probability: float,
+    other_goal: Callable[[np.random.Generator, StandupPoseEnv], np.ndarray],
+    noise: float | None = None,
+) -> np.ndarray:
+    """u ``[n, N_JOINTS + 2]`` after each of ``episodes`` seeded falls and every move after it.
+
+    Falls are alternately prone and supine. A move goes to the manual motion's next key pose
+    with probability ``follow_probability``, else to ``other_goal(rng, env)``; with ``noise``
+    (not None) Gaussian noise of that standard deviation [rad] is added to every goal. A fall
+    gets up to ``moves`` moves and ends once the robot stands. ``env`` stays open.
+    """
+    rng = np.random.default_rng(seed)
+    rows: list[np.ndarray] = []
+    for episode in range(episodes):
+        side = "prone" if episode % 2 == 0 else "supine"
+        env.reset(seed=seed * 100_003 + episode, options={"side": side})
+        plan, progress = (M_F if side == "prone" else M_B), 0
+        rows.append(pose_data(env))
+        for _ in range(moves):
+            if rng.random() < follow_probability:
+                goal = plan[min(progress, len(plan) - 1)].q
+                progress += 1
+            else:
+                goal = other_goal(rng, env)
+            if noise is not None:
+                goal = goal + rng.normal(0.0, noise, N_JOINTS)
+            env.move_to(goal)
+            rows.append(pose_data(env))
+            if env.is_standing():
+                break
     return np.array(rows)
 
 
-def _u(env: StandupPoseEnv) -> np.ndarray:
+def pose_data(env: StandupPoseEnv) -> np.ndarray:
+    """u = [q, roll, pitch] ``[N_JOINTS + 2]`` of the robot now."""
     return np.concatenate([env.sim.joint_angles(), env.sim.attitude()])
 
 

@@ -128,6 +128,10 @@ class StandupPoseEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(len(poses))
         self.sim = Sim(dt=self.config.dt)
         self._steps = 0
+        self._init_observation()
+
+    def _init_observation(self) -> None:
+        """Called last by ``__init__``: a subclass that observes something else sets it up here."""
 
     # ------------------------------------------------------------------ gymnasium API
 
@@ -244,17 +248,11 @@ class StandupEnv(StandupPoseEnv):
     pitch_goal] of pose k (thesis 3.2).
     """
 
-    def __init__(
-        self,
-        render_mode: str | None = None,
-        config: StandupConfig | None = None,
-        poses: tuple[KeyPose, ...] = REPRESENTATIVE_POSES,
-        **overrides: Any,
-    ) -> None:
-        super().__init__(render_mode=render_mode, config=config, poses=poses, **overrides)
+    def _init_observation(self) -> None:
+        """The discrete state space, and the centroids a pose is matched against."""
         self.pose_observation_space = self.observation_space
-        self.observation_space = spaces.Discrete(len(poses))
-        self.centroids = np.array([np.concatenate([k.q, [k.roll, k.pitch]]) for k in poses])
+        self.observation_space = spaces.Discrete(len(self.poses))
+        self.centroids = np.array([np.concatenate([k.q, [k.roll, k.pitch]]) for k in self.poses])
 
     def state_index(self, u: np.ndarray) -> int:
         """The nearest centroid's index for u = [q, roll, pitch] ``[N_JOINTS + 2]``."""

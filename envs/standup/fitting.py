@@ -24,7 +24,7 @@ import numpy as np
 from envs.standup.body.robot import Sim
 from envs.standup.body.spec import JOINT_NAMES, JOINTS, LOWER, N_JOINTS, UPPER
 from envs.standup.env import StandupConfig, StandupPoseEnv
-from envs.standup.poses import M_B, M_F, REPRESENTATIVE_POSES, STAND, KeyPose
+from envs.standup.poses import STAND, KeyPose
 
 LIMBS: dict[str, np.ndarray] = {
     limb: np.array([i for i, n in enumerate(JOINT_NAMES) if n.startswith(prefix) and part(n)])
@@ -212,40 +212,23 @@ def collect_random_motion(
     Returns:
         u observed after every fall and every move.
     """
-    from envs.standup.clusters import COLLECT_CONFIG
+    from envs.standup.clusters import COLLECT_CONFIG, collect_falls, random_key_pose
 
     own = checker is None
-    checker = checker or PoseChecker()
+    pose_checker = checker or PoseChecker()
+
+    def limb_goal(rng: np.random.Generator, env: StandupPoseEnv) -> np.ndarray:
+        """One limb moved (up to 5 tries to miss a self-collision), else a random key pose."""
+        for _try in range(5):
+            goal, _ = random_limb_goal(rng, env.sim.joint_angles())
+            if not pose_checker.self_collides(goal):
+                return goal
+        return random_key_pose(rng, env)
+
     env = StandupPoseEnv(config=config or COLLECT_CONFIG)
-    rng = np.random.default_rng(seed)
-    rows: list[np.ndarray] = []
     try:
-        for episode in range(episodes):
-            side = "prone" if episode % 2 == 0 else "supine"
-            env.reset(seed=seed * 100_003 + episode, options={"side": side})
-            plan, progress = (M_F if side == "prone" else M_B), 0
-            rows.append(_u(env))
-            for _ in range(moves):
-                if rng.random() < follow_probability:
-                    goal = plan[min(progress, len(plan) - 1)].q
-                    progress += 1
-                else:
-                    for _try in range(5):
-                        goal, _ = random_limb_goal(rng, env.sim.joint_angles())
-                        if not checker.self_collides(goal):
-                            break
-                    else:
-                        goal = REPRESENTATIVE_POSES[int(rng.integers(len(REPRESENTATIVE_POSES)))].q
-                env.move_to(goal)
-                rows.append(_u(env))
-                if env.is_standing():
-                    break
+        return collect_falls(env, episodes, seed, moves, follow_probability, limb_goal)
     finally:
         env.close()
         if own:
-            checker.close()
-    return np.array(rows)
-
-
-def _u(env: StandupPoseEnv) -> np.ndarray:
-    return np.concatenate([env.sim.joint_angles(), env.sim.attitude()])
+            pose_checker.close()

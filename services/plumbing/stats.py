@@ -28,12 +28,12 @@ __all__ = [
 ]
 
 
-def fmt(value: Any) -> str:
-    """A stats value for a table cell: "-" for missing, 3 significant digits for floats."""
+def fmt(value: Any, digits: int = 3) -> str:
+    """A stats value for a table cell: "-" for missing, `digits` significant digits for floats."""
     if value is None:
         return "-"
     if isinstance(value, float):
-        return f"{value:.3g}"
+        return f"{value:.{digits}g}"
     return str(value)
 
 

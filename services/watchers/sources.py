@@ -25,7 +25,7 @@ from services.plumbing import wire
 from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.rundir import RunDir
 from services.plumbing.transport import ROOT, Keys, open_session, subscribe, watch_alive
-from services.watchers.model import Monitor
+from services.watchers.model import Monitor, RunModel
 
 log = logging.getLogger("adfq.monitor")
 EVAL_TOPIC = "/metrics/eval"
@@ -145,15 +145,19 @@ class ZenohFeed:
             for sample in evals:
                 self._take(sample, "metrics")
             for sample in alive:
-                self._take_alive(sample)
+                self._take(sample, "alive")
         self.received += len(stats) + len(evals) + len(alive)
         return len(stats) + len(evals) + len(alive)
 
     def _take(self, sample: zenoh.Sample, section: str) -> None:
+        """Add a stats, metrics or alive sample to the model of its run, if that run is shown."""
         key = str(sample.key_expr)
         run = _run_of(key)
         model = self.monitor.model(run) if run else None
-        if model is None:
+        if model is None or run is None:
+            return
+        if section == "alive":
+            self._take_alive(sample, key, run, model)
             return
         try:
             msg = wire.decode(sample.payload.to_bytes(), wire.Stats, run)
@@ -165,12 +169,8 @@ class ZenohFeed:
         else:
             model.add_stats(msg.role, msg.service_id, msg.time_ns, msg.values)
 
-    def _take_alive(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        run = _run_of(key)
-        model = self.monitor.model(run) if run else None
-        if model is None:
-            return
+    def _take_alive(self, sample: zenoh.Sample, key: str, run: str, model: RunModel) -> None:
+        """A liveliness token came or went: the service is up or gone."""
         try:
             role, sid = Keys(run).last_chunks(key, "alive")[:2]
         except ValueError:

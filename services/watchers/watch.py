@@ -9,10 +9,11 @@ one snapshot and exits (0 when a service of the run was seen, 1 otherwise).
 from __future__ import annotations
 
 import time
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
+from services.plumbing.stats import fmt
 from services.watchers.model import SHOWN, RunModel, sparkline
 from services.watchers.options import ConnectOpt, RunDirOpt
 
@@ -24,14 +25,6 @@ THROUGHPUT = (
 )
 
 
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
 def _spark_rows(model: RunModel) -> list[tuple[str, str, str]]:
     """(label, sparkline, latest value) for each eval metric and throughput series."""
     rows = []
@@ -39,7 +32,7 @@ def _spark_rows(model: RunModel) -> list[tuple[str, str, str]]:
         if chart.id.startswith("eval/") or any(chart.id == c for c, _ in THROUGHPUT):
             for series, (_, ys) in sorted(model.series(chart.id).items()):
                 label = series if chart.id.startswith("eval/") else f"{chart.id}: {series}"
-                rows.append((label, sparkline(ys, SPARK_WIDTH), _fmt(ys[-1])))
+                rows.append((label, sparkline(ys, SPARK_WIDTH), fmt(ys[-1], 4)))
     return rows
 
 
@@ -55,7 +48,7 @@ def render(model: RunModel, now_ns: int | None = None):
     for row in model.services_json(now_ns):
         state = {True: "[green]alive[/]", False: "[red]dead[/]"}.get(row["alive"], "unknown")
         keys = SHOWN.get(row["role"], tuple(row["stats"])[:5])
-        numbers = "  ".join(f"{k} {_fmt(row['stats'].get(k))}" for k in keys)
+        numbers = "  ".join(f"{k} {fmt(row['stats'].get(k), 4)}" for k in keys)
         age = "-" if row["age_s"] is None else f"{row['age_s']:.1f} s ago"
         services.add_row(row["name"], state, str(row["restarts"]), age, numbers)
     sparks = Table(title="evaluation and throughput", expand=False, show_header=True)

@@ -70,3 +70,14 @@ def start_launch(run_dir: Path, *args: str) -> subprocess.Popen:
         return subprocess.Popen(
             cli("launch", "--run-dir", str(run_dir), *args), stdout=log, stderr=subprocess.STDOUT
         )
+
+
+def launch_cartpole(tmp_path: Path, actors: int, *args: str) -> tuple[Path, subprocess.Popen]:
+    """`start_launch` of the cartpole preset with `actors` actors in tmp_path/run, then `args`.
+
+    Returns:
+        (the run folder, the launcher process).
+    """
+    run_dir = tmp_path / "run"
+    run_dir.parent.mkdir(exist_ok=True)
+    return run_dir, start_launch(run_dir, "--actors", str(actors), "--preset", "cartpole", *args)

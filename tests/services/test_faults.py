@@ -25,7 +25,7 @@ from services.plumbing.transport import (
 )
 from services.watchers.status import collect_status
 
-from .helpers import FAST, launch_state, start_launch, stats_records, wait_for
+from .helpers import FAST, launch_cartpole, launch_state, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -67,19 +67,8 @@ def test_kill_9_of_replay_loses_nothing_and_future_weights_are_refused(tmp_path)
     """Replay killed before its first snapshot comes back with everything it acknowledged
     (append log), the budget goes on where it was, no sequence gap; forged weights from the
     future are refused by every actor."""
-    run_dir = tmp_path / "run"
-    run_dir.parent.mkdir(exist_ok=True)
-    proc = start_launch(
-        run_dir,
-        "--actors",
-        "2",
-        "--preset",
-        "cartpole",
-        "--steps",
-        str(BUDGET),
-        *FAST,
-        "--set",
-        "replay.snapshot_every_s=3000",
+    run_dir, proc = launch_cartpole(
+        tmp_path, 2, "--steps", str(BUDGET), *FAST, "--set", "replay.snapshot_every_s=3000"
     )
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")

@@ -15,7 +15,7 @@ from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.versions import VERSION_BLOCK
 from services.watchers.status import collect_status
 
-from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for
+from .helpers import FAST, cli, launch_cartpole, launch_state, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -148,9 +148,7 @@ def _kill_and_await_restart(run_dir, state, name: str, sig: int, timeout: float)
 
 def test_crashed_services_are_restarted_and_resume(tmp_path):
     """kill -9 an actor, SIGTERM the learner, kill -9 replay: each comes back where it was."""
-    run_dir = tmp_path / "run"
-    run_dir.parent.mkdir(exist_ok=True)
-    proc = start_launch(run_dir, "--actors", "2", "--preset", "cartpole", "--minutes", "4", *FAST)
+    run_dir, proc = launch_cartpole(tmp_path, 2, "--minutes", "4", *FAST)
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
         wait_for(
@@ -240,9 +238,7 @@ def test_flow_control_paces_actors_to_the_learner_and_drops_nothing(tmp_path):
 
 def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     """kill -9 the launcher: every service gets SIGHUP (parent-death signal) and stops fast."""
-    run_dir = tmp_path / "run"
-    run_dir.parent.mkdir(exist_ok=True)
-    proc = start_launch(run_dir, "--actors", "1", "--preset", "cartpole", "--minutes", "4", *FAST)
+    run_dir, proc = launch_cartpole(tmp_path, 1, "--minutes", "4", *FAST)
     state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
     pids = [s["pid"] for s in state["services"].values()]
     wait_for(lambda: _stats(state, "learner/0"), 90, "the services to come up")
@@ -270,19 +266,8 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
 
 def test_a_service_that_never_starts_stops_the_launch(tmp_path):
     """The learner dies before it is ready, twice: the launch stops with exit 1 and says so."""
-    run_dir = tmp_path / "run"
-    run_dir.parent.mkdir(exist_ok=True)
-    proc = start_launch(
-        run_dir,
-        "--actors",
-        "1",
-        "--preset",
-        "cartpole",
-        "--minutes",
-        "4",
-        *FAST,
-        "--set",
-        "launch.max_start_failures=2",
+    run_dir, proc = launch_cartpole(
+        tmp_path, 1, "--minutes", "4", *FAST, "--set", "launch.max_start_failures=2"
     )
     killed: set[int] = set()
 
@@ -304,22 +289,9 @@ def test_a_service_that_never_starts_stops_the_launch(tmp_path):
 def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
     """kill -9 before any timed checkpoint: it resumes from its first-update checkpoint and its
     versions continue above everything it published, so the actors keep adopting them."""
-    run_dir = tmp_path / "run"
-    run_dir.parent.mkdir(exist_ok=True)
-    slow_checkpoints = ["--set", "learner.checkpoint_every_updates=1000000"]
-    proc = start_launch(
-        run_dir,
-        "--actors",
-        "1",
-        "--preset",
-        "cartpole",
-        "--minutes",
-        "4",
-        *FAST,
-        "--set",
-        "learner.checkpoint_every_s=3000",
-        *slow_checkpoints,
-    )
+    slow_checkpoints = ["--set", "learner.checkpoint_every_s=3000"]
+    slow_checkpoints += ["--set", "learner.checkpoint_every_updates=1000000"]
+    run_dir, proc = launch_cartpole(tmp_path, 1, "--minutes", "4", *FAST, *slow_checkpoints)
     try:
         state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
         seen = wait_for(

@@ -7,6 +7,14 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+from adfq.tabular.loops import (
+    SeedStreams,
+    evaluate_semi_greedy,
+    make_agent,
+    make_domain,
+    steps_to_optimal,
+)
+from envs.classic.loop import loop_model
 from reproduce.tabular import (
     FIG45_ALGOS,
     FIG47_ALGOS,
@@ -14,8 +22,8 @@ from reproduce.tabular import (
     FIG49_ALGOS,
     TabularSettings,
     command,
+    parse_assignments,
     run,
-    steps_to_optimal,
 )
 
 
@@ -62,23 +70,16 @@ def test_cli_options() -> None:
     runner = CliRunner()
     shown = runner.invoke(app, ["--help"])
     assert shown.exit_code == 0
-    for option in (
-        "--quick",
-        "--seeds",
-        "--run-dir",
-        "--maze-steps",
-        "--init-mean",
-        "--var-floor",
-        "--td-noise",
-        "--replay-size",
-        "--replay-batch",
-        "--eval-epsilon",
-        "--q-n0",
-    ):
+    for option in ("--quick", "--seeds", "--run-dir", "--set"):
         assert option in shown.output, option
+    for field in TabularSettings.model_fields:  # the help lists every field --set takes
+        assert field in shown.output, field
     assert runner.invoke(app, ["--seeds", "0"]).exit_code == 2
-    bad = runner.invoke(app, ["--quick", "--var-floor", "0"])
+    bad = runner.invoke(app, ["--quick", "--set", "var_floor=0"])
     assert bad.exit_code == 2 and "var_floor: must be > 0" in bad.output
+    unknown = runner.invoke(app, ["--quick", "--set", "maze_step=10"])
+    assert unknown.exit_code == 2 and "maze_step: unknown field" in unknown.output
+    assert runner.invoke(app, ["--quick", "--set", "maze_steps"]).exit_code == 2
 
 
 def test_hyperparameters_default_to_the_author_settings_and_validate() -> None:
@@ -94,35 +95,33 @@ def test_hyperparameters_default_to_the_author_settings_and_validate() -> None:
     for bad in ({"var_floor": 0.0}, {"eval_epsilon": 1.5}, {"replay_size": -1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TabularSettings.quick(**bad)
+    # --set values arrive as text; the model converts and checks them.
+    sets = parse_assignments(["maze_steps=600", "noise_decay=false", "init_mean=none"])
+    parsed = TabularSettings.quick(**sets)
+    assert (parsed.maze_steps, parsed.noise_decay, parsed.init_mean) == (600, False, None)
 
 
 def test_noise_and_replay_only_in_stochastic_domains() -> None:
-    from envs.classic.loop import loop_model
-    from reproduce.tabular import _make_agent
-
     settings = TabularSettings.full()
     model = loop_model(True)
-    stoch = _make_agent("ADFQ-TS", 2, model, settings, steps=10_000, stochastic=True)
-    det = _make_agent("ADFQ-TS", 2, model, settings, steps=10_000, stochastic=False)
+    stoch = make_agent("ADFQ-TS", 2, model, **settings.agent_options(10_000, stochastic=True))
+    det = make_agent("ADFQ-TS", 2, model, **settings.agent_options(10_000, stochastic=False))
     assert (stoch.noise_var, stoch.replay_size, stoch.var_floor) == (0.001, 200, 1e-5)
     assert (det.noise_var, det.replay_size) == (0.0, 0)
-    ql = _make_agent("Q-learning-eps", 2, model, settings, steps=10_000)
+    ql = make_agent("Q-learning-eps", 2, model, **settings.agent_options(10_000, False))
     assert (ql.alpha0, ql.n0, ql.epsilon) == (0.5, 204.0, 0.1)
 
 
 def test_semi_greedy_evaluation_is_bounded() -> None:
-    from envs.classic.loop import loop_model
-    from reproduce.tabular import SeedStreams, _evaluate, make_domain
-
     model = loop_model(False)
     dom = make_domain("loop-det", "Loop", model, model, 100)
     assert dom.bound == 8 and dom.optimal_return == 2.0  # optimal loop: 5 steps
     q = np.repeat(dom.q_star[None], 2, 0)
     streams = SeedStreams([0, 1], 4, 10 * (model.num_actions + 2))
-    np.testing.assert_array_equal(_evaluate(q, dom, streams, 10, 0.0), [2.0, 2.0])
+    np.testing.assert_array_equal(evaluate_semi_greedy(q, dom, streams, 10, 0.0), [2.0, 2.0])
     # A policy that stays in the a-loop earns 1 per 5 steps: one reward within the bound.
     q_bad = np.zeros_like(q)
     q_bad[:, 0, 0] = 1.0
-    np.testing.assert_array_equal(_evaluate(q_bad, dom, streams, 10, 0.0), [1.0, 1.0])
-    semi = _evaluate(q, dom, streams, 10, 0.05)
+    np.testing.assert_array_equal(evaluate_semi_greedy(q_bad, dom, streams, 10, 0.0), [1.0, 1.0])
+    semi = evaluate_semi_greedy(q, dom, streams, 10, 0.05)
     assert ((semi <= 2.0) & (semi >= 0.0)).all()

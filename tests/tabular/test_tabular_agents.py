@@ -11,14 +11,17 @@ from adfq.tabular import exploration
 from adfq.tabular.agents import ADFQAgent, DoubleQAgent, QLearningAgent
 from adfq.tabular.initial import first_reward_init
 from adfq.tabular.ktd import KTDQAgent
-from envs.classic.loop import loop_model
-from reproduce.tabular import (
+from adfq.tabular.loops import (
     SeedStreams,
+    initial_means,
     learn_on_trajectory,
     learn_online,
+    make_agent,
     make_domain,
     random_trajectory,
 )
+from envs.classic.loop import loop_model
+from reproduce.tabular import TabularSettings
 
 SEEDS = [0, 1, 2]
 
@@ -178,16 +181,13 @@ def test_ktd_matches_textbook_unscented_transform_including_self_loops() -> None
     ["ADFQ-TS", "ADFQ-eps", "Q-learning-Boltzmann", "Double Q-eps", "KTD-Q-active", "KTD-Q-eps"],
 )
 def test_batch_of_seeds_equals_seeds_one_at_a_time(algo: str) -> None:
-    from reproduce.tabular import _make_agent
-
     model = loop_model(True)
     dom = make_domain("loop-stoch", "Loop", model, loop_model(False), 200)
     init = np.array([20.0, 40.0, 20.0])
-    batched = learn_online(
-        _make_agent(algo, 3, model, stochastic=True, init=init), dom, SEEDS, 200, 50, 2
-    )
+    options = TabularSettings.full().agent_options(10_000, stochastic=True)
+    batched = learn_online(make_agent(algo, 3, model, init=init, **options), dom, SEEDS, 200, 50, 2)
     for b, seed in enumerate(SEEDS):
-        one = _make_agent(algo, 1, model, stochastic=True, init=init[b : b + 1])
+        one = make_agent(algo, 1, model, init=init[b : b + 1], **options)
         single = learn_online(one, dom, [seed], 200, 50, 2)
         np.testing.assert_allclose(single["eval_return"][:, 0], batched["eval_return"][:, b])
         np.testing.assert_array_equal(single["optimal"][:, 0], batched["optimal"][:, b])
@@ -268,9 +268,8 @@ def test_first_reward_rule() -> None:
 
 def test_initial_means_per_domain_and_terminal_states_at_zero() -> None:
     from envs.classic.maze import maze_model
-    from reproduce.tabular import TabularSettings, _make_agent, initial_means
 
-    settings = TabularSettings.quick()
+    options = TabularSettings.quick().agent_options(10_000, stochastic=False)
     loop_init = initial_means(loop_model(False), SEEDS, None)
     assert np.isin(loop_init.round(9), [20.0, 40.0]).all()  # r in {1, 2}, r / (1 - 0.95)
     maze = maze_model(False)
@@ -278,7 +277,7 @@ def test_initial_means_per_domain_and_terminal_states_at_zero() -> None:
     assert set(maze_init.tolist()) <= {0.0, 1.0, 2.0, 3.0}  # episodic: r itself (flags)
     maze_init[:] = (1.0, 2.0, 3.0)
     for algo in ("ADFQ-TS", "Q-learning-eps", "Double Q-eps"):
-        q = _make_agent(algo, 3, maze, settings, init=maze_init).q_means()
+        q = make_agent(algo, 3, maze, init=maze_init, **options).q_means()
         assert float(q[:, maze.terminal].abs().max()) == 0.0
         torch.testing.assert_close(q[:, maze.initial_state, 0], torch.tensor(maze_init))
     assert (initial_means(maze, SEEDS, 0.001) == 0.001).all()
