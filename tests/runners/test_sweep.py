@@ -23,7 +23,7 @@ from services.runners.sweep import (
     read_space_file,
     validate,
 )
-from services.runners.sweep_report import TrialRecord, markdown, rank
+from services.runners.sweep.report import TrialRecord, markdown, rank
 
 ROOT = Path(__file__).resolve().parents[2]
 FINISHED = ("COMPLETE", "PRUNED")
