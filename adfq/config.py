@@ -276,6 +276,12 @@ class LearnerConfig(_Model):
     device: str = Field(
         default="cpu", pattern=r"^(cpu|cuda(:\d+)?|mps)$", description="torch device"
     )
+    compile: bool = Field(
+        default=False,
+        description="torch.compile the loss (networks, ADFQ posterior, Huber) into one graph: "
+        "faster updates after a first one that compiles (seconds to a minute); eager, with "
+        "one warning, where it cannot compile",
+    )
 
 
 class EvaluatorConfig(_Model):

@@ -12,7 +12,9 @@ without gradients (targets, priorities, metric means) is computed in numpy on th
 update itself is: small arrays, where torch's per-operation overhead is most of the cost.
 DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss`` (``LeanDQNLoss``: the same
 loss, computed without its per-call TensorDict bookkeeping). Both call the target network
-through a copy bound to the target parameters (``_TargetNet``).
+through a copy bound to the target parameters (``_TargetNet``). Each loss computes itself on
+plain tensors in ``terms`` (``forward`` reads the TensorDict and wraps the results), which
+``compile_terms`` (``learner.compile``) runs through ``torch.compile`` as one graph.
 
 Batch layout (``transition_tensordict`` builds it from the flat replay batch): ``observation``
 [B, *obs], ``action`` [B] int64, ``priority_weight`` [B] (optional importance weights), and under
@@ -23,7 +25,10 @@ from __future__ import annotations
 
 import copy
 import functools
+import logging
 import math
+import types
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -54,6 +59,8 @@ __all__ = [
     "transition_tensordict",
 ]
 
+_log = logging.getLogger(__name__)
+
 
 class _TargetNet:
     """A copy of the loss's network whose parameters are the loss's target parameters.
@@ -77,15 +84,19 @@ class _TargetNet:
 
     def __call__(self, obs: torch.Tensor):
         """The target network's output for ``obs`` (what ``net(obs)`` returns), no grad."""
-        self._bind()
         with torch.no_grad():
-            return self.net(obs)
+            return self.bound()(obs)
 
     def packed(self, obs: torch.Tensor) -> torch.Tensor:
         """The target beliefs for ``obs`` as one [B, 2A] tensor (``packed_beliefs``), no grad."""
-        self._bind()
         with torch.no_grad():
-            return packed_beliefs(self.net, obs)
+            return packed_beliefs(self.bound(), obs)
+
+    def bound(self) -> nn.Module:
+        """The copy, bound to the current target tensors: what the losses' ``terms`` take (the
+        binding, TensorDict work, stays out of the code ``torch.compile`` traces)."""
+        self._bind()
+        return self.net
 
     def _bind(self) -> None:
         params = self._loss.target_value_network_params
@@ -97,6 +108,101 @@ class _TargetNet:
             self._bound = first
 
 
+class _CompiledTerms:
+    """A loss's ``terms`` through ``torch.compile`` (inductor), one graph of fixed shapes, with
+    the eager method as the fallback: when ``torch.compile`` is unavailable, or compiling or
+    running the compiled code raises a TorchDynamo error (no C++ compiler, an unsupported
+    platform or construct), it logs one warning and runs eagerly from then on.
+
+    The graph holds the whole loss, the ADFQ posterior's numpy arithmetic included (Dynamo
+    traces numpy as torch operations), so its dozens of small operations become a few fused
+    kernels; matmuls stay the same MKL calls, convolutions become channels-last oneDNN ones.
+
+    Dynamo keeps its graphs per code object, so each loss compiles a copy of the code of
+    ``terms`` of its own: no other loss in the process (another network, other
+    hyperparameters) runs through its graphs, which lets the guards checked before each call
+    leave out the hundreds on the modules' attributes and structure, fixed once a loss is
+    built (``_guards_to_keep``).
+    """
+
+    def __init__(self, method: types.MethodType) -> None:
+        self._eager = method
+        self._compiled: Callable[..., Any] | None = None
+        self._traced = False
+        func = method.__func__
+        own = types.FunctionType(
+            func.__code__.replace(), func.__globals__, func.__name__, func.__defaults__
+        )
+        try:
+            self._compiled = torch.compile(
+                types.MethodType(own, method.__self__),
+                fullgraph=True,
+                dynamic=False,
+                options={"guard_filter_fn": _guards_to_keep},
+            )
+        except RuntimeError as exc:  # e.g. a Python version torch.compile does not support
+            _warn_eager(exc)
+
+    def __call__(self, *args: Any) -> Any:
+        compiled = self._compiled
+        if compiled is None:
+            return self._eager(*args)
+        try:
+            if self._traced:
+                return compiled(*args)
+            # The backward graph is compiled with the forward (not at the first backward,
+            # where a failure would escape this fallback).
+            lowering = torch._functorch.config.patch(force_non_lazy_backward_lowering=True)
+            with warnings.catch_warnings(), lowering:
+                # Dynamo traces through the lru_cache-wrapped constant builders (the ADFQ
+                # masks and head offsets: constants per |A|) and warns once that it does.
+                warnings.filterwarnings("ignore", "Dynamo detected a call to a `functools.lru")
+                out = compiled(*args)
+            self._traced = True
+            return out
+        except torch._dynamo.exc.TorchDynamoException as exc:
+            _warn_eager(exc)
+            self._compiled = None
+            return self._eager(*args)
+
+
+def _warn_eager(exc: Exception) -> None:
+    """The one warning of a loss that falls back to eager (the first line of the reason)."""
+    reason = (str(exc).strip().splitlines() or [""])[0]
+    _log.warning(
+        "learner.compile: torch.compile failed (%s: %s); running eagerly",
+        type(exc).__name__,
+        reason,
+    )
+
+
+def _guards_to_keep(entries: list[Any]) -> list[bool]:
+    """The guards a ``_CompiledTerms`` checks before each call: those on tensors (parameters
+    included: device, dtype, shape), on the arguments (weights or None) and on global state
+    (grad mode, the functions the loss calls), not those on the modules' attributes and
+    structure (checking all of them costs about 7 % of a CartPole update)."""
+    return [
+        entry.guard_type == "TENSOR_MATCH"
+        or not entry.orig_guard.source.is_unspecialized_nn_module()
+        for entry in entries
+    ]
+
+
+class _TensorTerms:
+    """Mixin of the losses: ``forward`` calls ``terms`` (the loss on plain tensors) eagerly, or
+    compiled after ``compile_terms``."""
+
+    _compiled_terms: _CompiledTerms | None = None
+
+    def compile_terms(self) -> None:
+        """Compile ``terms`` from the next call on (``learner.compile``, ``_CompiledTerms``)."""
+        object.__setattr__(self, "_compiled_terms", _CompiledTerms(self.terms))  # type: ignore[attr-defined]
+
+    def _terms(self, *args: Any) -> Any:
+        compiled = self._compiled_terms
+        return self.terms(*args) if compiled is None else compiled(*args)  # type: ignore[attr-defined]
+
+
 def packed_beliefs(net: Callable[..., Any], obs: torch.Tensor) -> torch.Tensor:
     """[mu | rho] [B, 2A] of a network mapping obs to (mu, rho): its ``packed`` output if it
     has one (``QBeliefNet``), else the two concatenated."""
@@ -104,7 +210,7 @@ def packed_beliefs(net: Callable[..., Any], obs: torch.Tensor) -> torch.Tensor:
     return packed(obs) if packed is not None else torch.cat(net(obs), dim=1)
 
 
-class ADFQLoss(LossModule):
+class ADFQLoss(_TensorTerms, LossModule):
     """Deep ADFQ loss (thesis 5.3) with a delayed target network.
 
     Args:
@@ -199,15 +305,57 @@ class ADFQLoss(LossModule):
         """
         keys = self.tensor_keys
         obs = tensordict.get(keys.observation)
-        next_obs = tensordict.get(("next", keys.observation))
         batch = obs.shape[0]
         action = tensordict.get(keys.action)
         if action.numel() != batch:
             raise ValueError(f"action must be [B] indices, got shape {tuple(action.shape)}")
-        action = action.reshape(batch, 1).long()
-        reward = tensordict.get(("next", keys.reward)).reshape(batch)
-        terminated = tensordict.get(("next", keys.terminated)).reshape(batch).bool()
+        weights = self._maybe_get_priority_weight(tensordict)
+        loss_mean, loss_std, priority, metrics = self._terms(
+            self._target.bound(),
+            obs,
+            tensordict.get(("next", keys.observation)),
+            action.reshape(batch, 1).long(),
+            tensordict.get(("next", keys.reward)).reshape(batch),
+            tensordict.get(("next", keys.terminated)).reshape(batch).bool(),
+            None if weights is None else weights.reshape(batch),
+        )
+        tensordict.set(keys.priority, priority)
+        q_mean, sigma_mean, target_mean, target_sigma_mean = metrics.unbind()
+        return TensorDict(
+            {
+                "loss_mean": loss_mean,
+                "loss_std": loss_std,
+                "q_mean": q_mean,
+                "sigma_mean": sigma_mean,
+                "target_mean": target_mean,
+                "target_sigma_mean": target_sigma_mean,
+            },
+            batch_size=[],
+        )
 
+    def terms(
+        self,
+        target_net: nn.Module,
+        obs: torch.Tensor,
+        next_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        weights: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """What ``forward`` computes, on plain tensors: a function of its arguments and the
+        parameters alone, so that ``compile_terms`` can compile it into one graph.
+
+        Args:
+            target_net: the target copy bound to the target parameters (``_TargetNet.bound``).
+            obs, next_obs: [B, *obs]. action: [B, 1] int64. reward: [B]. terminated: [B] bool.
+            weights: [B] importance weights, or None.
+
+        Returns:
+            (loss_mean [], loss_std [], priorities [B] on the device of the network's output,
+            metrics [4]: q_mean, sigma_mean, target_mean, target_sigma_mean).
+        """
+        batch = obs.shape[0]
         # The module holds the online parameters themselves (shared with
         # value_network_params), so no functional swap is needed. Both heads of (s, a) come
         # out of the packed [B, 2A] output in one gather, and both Huber terms are one
@@ -219,7 +367,7 @@ class ADFQLoss(LossModule):
 
         with torch.no_grad():
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
-            target = self._target.packed(torch.cat([obs, next_obs], dim=0))
+            target = packed_beliefs(target_net, torch.cat([obs, next_obs], dim=0))
             target[:, num_actions:].clamp_(self.rho_low, self.rho_high)
             # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
             post = adfq_rho_update(
@@ -242,40 +390,25 @@ class ADFQLoss(LossModule):
             fitted = torch.stack((pred[:, 0], sigma), dim=1)
             wanted = post[:, ::2]
         losses = F.huber_loss(fitted, wanted, reduction="none", delta=self.huber_delta)
-        tensordict.set(keys.priority, priority.to(pred.device))
-        weights = self._maybe_get_priority_weight(tensordict)
         if weights is None and self.reduction == "mean":
             loss_mean, loss_std = losses.mean(dim=0).unbind()
         else:
-            if weights is not None:
-                weights = weights.reshape(batch)
             loss_mean = self._reduce_loss(losses[:, 0], weights=weights)
             loss_std = self._reduce_loss(losses[:, 1], weights=weights)
-        means = np.array(
+        # The four means as one reduction along rows (the same pairwise sums as four).
+        means = np.stack(
             (
-                host_pred[:, 0].mean(),
-                np.exp(-np.clip(host_pred[:, 1], self.rho_low, self.rho_high)).mean(),
-                host_post[:, 0].mean(),
-                host_post[:, 2].mean(),
-            ),
-            dtype=host_pred.dtype,
-        )
+                host_pred[:, 0],
+                np.exp(-np.clip(host_pred[:, 1], self.rho_low, self.rho_high)),
+                host_post[:, 0],
+                host_post[:, 2],
+            )
+        ).mean(axis=1)
         metrics = torch.from_numpy(means).to(pred.device)
-        q_mean, sigma_mean, target_mean, target_sigma_mean = metrics.unbind()
-        return TensorDict(
-            {
-                "loss_mean": loss_mean,
-                "loss_std": loss_std,
-                "q_mean": q_mean,
-                "sigma_mean": sigma_mean,
-                "target_mean": target_mean,
-                "target_sigma_mean": target_sigma_mean,
-            },
-            batch_size=[],
-        )
+        return loss_mean, loss_std, priority.to(pred.device), metrics
 
 
-class LeanDQNLoss(DQNLoss):
+class LeanDQNLoss(_TensorTerms, DQNLoss):
     """TorchRL's ``DQNLoss`` (its parameters, target copy, updaters, keys and TD(0) estimator)
     with a forward of plain tensor ops: the same loss, priorities and output.
 
@@ -306,29 +439,56 @@ class LeanDQNLoss(DQNLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss ``loss`` for one minibatch; writes |TD error|^2 [B, 1] into ``td_error``."""
         keys = self.tensor_keys
-        action = tensordict.get(keys.action)
-        pred = self._online(tensordict.get("observation"))
+        loss, td_error = self._terms(
+            self._target.bound(),
+            tensordict.get("observation"),
+            tensordict.get(("next", "observation")),
+            tensordict.get(keys.action),
+            tensordict.get(("next", keys.reward)),
+            tensordict.get(("next", keys.terminated)),
+            self._maybe_get_priority_weight(tensordict),
+        )
+        tensordict.set(keys.priority, td_error, inplace=True)
+        return TensorDict(loss=loss)
+
+    def terms(
+        self,
+        target_net: nn.Module,
+        obs: torch.Tensor,
+        next_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        weights: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """What ``forward`` computes, on plain tensors: a function of its arguments and the
+        parameters alone, so that ``compile_terms`` can compile it into one graph.
+
+        Args:
+            target_net: the target copy bound to the target parameters (``_TargetNet.bound``).
+            obs, next_obs: [B, *obs]. action: [B] int64. reward: [B, 1].
+            terminated: [B, 1] bool. weights: [B] importance weights, or None.
+
+        Returns:
+            (loss [], |TD error|^2 [B, 1]).
+        """
+        pred = self._online(obs)
         pred = pred.gather(-1, action.unsqueeze(-1)).squeeze(-1)
         with torch.no_grad():
-            next_obs = tensordict.get(("next", "observation"))
-            next_q = self._target(next_obs)
+            next_q = target_net(next_obs)
             if self.double_dqn:
                 next_action = self._online(next_obs).argmax(dim=-1, keepdim=True)
             else:
                 next_action = next_q.argmax(dim=-1, keepdim=True)
             next_value = next_q.gather(-1, next_action)
-            reward = tensordict.get(("next", keys.reward))
-            terminated = tensordict.get(("next", keys.terminated))
             gamma = self.value_estimator.gamma
             target = (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
-            tensordict.set(keys.priority, (pred - target).pow(2).unsqueeze(-1), inplace=True)
-        weights = self._maybe_get_priority_weight(tensordict)
-        if weights is None and self.reduction == "mean" and not self._loss_mask_keys():
+            td_error = (pred - target).pow(2).unsqueeze(-1)
+        if weights is None and self.reduction == "mean":
             # The unweighted mean in one op (one backward node fewer than none + mean).
-            return TensorDict(loss=F.smooth_l1_loss(pred, target))
+            return F.smooth_l1_loss(pred, target), td_error
         loss = F.smooth_l1_loss(pred, target, reduction="none")
-        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
-        return TensorDict(loss=loss)
+        return self._reduce_loss(loss, weights=weights), td_error
 
 
 def transition_tensordict(batch: dict[str, torch.Tensor] | TensorDictBase) -> TensorDictBase:

@@ -1,21 +1,35 @@
-"""Benchmark: time of one learner update (forward, target computation, backward, Adam step,
-target sync) for Deep ADFQ against DQN and Double DQN at the same network and batch, on CPU.
+"""Benchmark: time of one learner update (forward, target computation, backward, clipping, Adam
+step, target sync) for Deep ADFQ against DQN and Double DQN at the same network and batch, on
+the eager path and on the fast path (``learner.compile``), next to the same network's plain
+training step (eager forward + backward + fused Adam on the batch, no target side).
 
 The thesis notes that the ADFQ update costs O(|A|^2) per sample (every next action b is a
 mixture component whose weight involves all other actions, Eq 4.20-4.22) against O(|A|) for the
 max of Q-learning; this shows what that means inside a whole learner step, next to the cost of
 the ADFQ posterior alone. Networks: the CartPole MLP (4 -> 64 -> 2 actions), the chapter-6
 tracking MLP (8 -> 3 x 128 -> 12 actions), the ATTN network (25x25x5 map + 8 features,
-2 convs + 3 x 512 -> 12 actions). Batches 32 and 64. Everything is measured in this one process,
-interleaved per setting, single-threaded, median of repeated timings.
+2 convs + 3 x 512 -> 12 actions).
 
-Run: ``.venv/bin/python bench/learner_step.py [--repeats 200] [--threads 1]``.
+Printed, all measured side by side in this one process (round-robin over every variant, in a
+new random order each round; on the CPU the time is the CPU time of the calling thread, which a
+shared machine's other processes do not inflate; on CUDA the wall time to a synchronise): the
+milliseconds of each variant; the ratios ADFQ / plain step (target for ATTN: <= 0.6), ADFQ /
+DQN and ADFQ / Double DQN (target: <= 1.15), fast / eager per algorithm (medians of the
+per-round ratios); the compile warm-up of each fast learner (its first update: up to a minute
+or more the first time, seconds once inductor's on-disk cache holds the graphs); then the ADFQ
+posterior alone against the Q-learning max over |A|.
+
+Run: ``.venv/bin/python bench/learner_step.py [--repeats 200] [--threads 1] [--batches 32]
+[--no-fast] [--device cuda]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import random
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from functools import partial
@@ -25,6 +39,7 @@ import torch
 
 from adfq.config import load_config
 from adfq.core import adfq_update, fast_adfq_update
+from adfq.losses import packed_beliefs
 from services.learner.core import LearnerCore
 
 NETWORKS = {
@@ -33,6 +48,7 @@ NETWORKS = {
     "ATTN, |A|=12": (5 * 25 * 25 + 8, 12, ["net.body=attn", "net.hidden=[512,512,512]"]),
 }
 KINDS = ["adfq", "dqn", "double_dqn"]
+LABELS = {"adfq": "ADFQ", "dqn": "DQN", "double_dqn": "DDQN"}
 
 
 def _batch(obs_dim: int, num_actions: int, batch: int, g: torch.Generator) -> dict:
@@ -47,65 +63,132 @@ def _batch(obs_dim: int, num_actions: int, batch: int, g: torch.Generator) -> di
     }
 
 
-def _median_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 20) -> dict:
-    """Median wall time (ms) of each callable, timed round-robin so that load changes on a
-    shared machine hit every variant alike."""
+class _Clock:
+    """Seconds of one call: with one CPU thread, the CPU time of this thread (which other
+    processes on a shared machine do not inflate); with several threads (their work is not on
+    this one) or on CUDA (up to a synchronise), the wall time."""
+
+    def __init__(self, device: torch.device, threads: int) -> None:
+        self.cuda = device.type == "cuda"
+        self.now = time.thread_time if not self.cuda and threads == 1 else time.perf_counter
+        self.label = "CPU time of this thread" if self.now is time.thread_time else "wall time"
+
+    def __call__(self, fn: Callable[[], object]) -> float:
+        t0 = self.now()
+        fn()
+        if self.cuda:
+            torch.cuda.synchronize()
+        return self.now() - t0
+
+
+def _samples(
+    fns: dict[str, Callable[[], object]], repeats: int, clock: _Clock, warmup: int = 20
+) -> dict[str, list[float]]:
+    """Seconds of each callable per round, timed round-robin in a new order each round so
+    that load changes on a shared machine hit every variant alike."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
+    order = list(fns)
+    rng = random.Random(0)
     samples: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
-        for key, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            samples[key].append(time.perf_counter() - t0)
-    return {k: 1e3 * statistics.median(v) for k, v in samples.items()}
+        rng.shuffle(order)
+        for key in order:
+            samples[key].append(clock(fns[key]))
+    return samples
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    g = torch.Generator().manual_seed(0)
-    print(f"torch {torch.__version__}, {args.threads} thread(s), median of {args.repeats} updates")
-    header = (
-        f"{'network':30} {'B':>3} {'ADFQ ms':>8} {'DQN ms':>8} {'DDQN ms':>8} "
-        f"{'ADFQ/DQN':>9} {'ADFQ/DDQN':>10} {'posterior ms':>13} {'fast ms':>8}"
-    )
-    print(header)
-    print("-" * len(header))
-    for name, (obs_dim, num_actions, net_overrides) in NETWORKS.items():
+def _ms(samples: list[float]) -> float:
+    return 1e3 * statistics.median(samples)
+
+
+def _ratio(num: list[float], den: list[float]) -> float:
+    """Median of the per-round ratios (steadier than a ratio of medians under load)."""
+    return statistics.median(a / b for a, b in zip(num, den, strict=True))
+
+
+def _plain_step(core: LearnerCore, batch: dict) -> Callable[[], None]:
+    """The plain training step of a copy of the learner's network on the batch's
+    observations: eager forward, the mean square of its output, backward, fused Adam."""
+    net = copy.deepcopy(core.net)
+    params = [p for p in net.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=core.cfg.learner.lr, fused=True)
+    obs, device = batch["observation"], core.device
+
+    def step() -> None:
+        for p in params:
+            p.grad = None
+        packed_beliefs(net, obs.to(device)).square().mean().backward()
+        optimizer.step()
+
+    return step
+
+
+def _updates(args: argparse.Namespace, clock: _Clock) -> None:
+    """Time every variant per network and batch size, then print the three tables."""
+    variants = ["eager", "fast"] if args.fast else ["eager"]
+    rows, warmups = [], []
+    for name, (obs_dim, num_actions, overrides) in NETWORKS.items():
         space = gym.spaces.Box(-1.0, 1.0, (obs_dim,))
-        for batch_size in (32, 64):
-            batch = _batch(obs_dim, num_actions, batch_size, g)
+        for batch_size in args.batches:
+            batch = _batch(obs_dim, num_actions, batch_size, torch.Generator().manual_seed(0))
             fns: dict[str, Callable[[], object]] = {}
             for kind in KINDS:
-                cfg = load_config(None, [f"algo.kind={kind}", *net_overrides])
-                fns[kind] = partial(LearnerCore(cfg, space, num_actions).update, batch)
-            args_post = (
-                torch.randn(batch_size),
-                torch.rand(batch_size) + 0.1,
-                torch.randn(batch_size, num_actions),
-                torch.rand(batch_size, num_actions) + 0.1,
-                torch.randn(batch_size),
-                0.99,
-                batch["terminated"],
+                for variant in variants:
+                    settings = [f"algo.kind={kind}", *overrides, f"learner.device={args.device}"]
+                    if variant == "fast":
+                        settings.append("learner.compile=true")
+                    core = LearnerCore(load_config(None, settings), space, num_actions)
+                    if variant == "fast":
+                        t0 = time.perf_counter()
+                        core.update(batch)
+                        warmups.append((name, batch_size, kind, time.perf_counter() - t0))
+                    fns[f"{kind} {variant}"] = partial(core.update, batch)
+                    if kind == "adfq" and variant == "eager":
+                        fns["plain"] = _plain_step(core, batch)
+            rows.append((name, batch_size, _samples(fns, args.repeats, clock)))
+            print(f"  measured {name}, B {batch_size}", file=sys.stderr, flush=True)
+
+    cols = "/".join(variants)
+    width = 8 * len(variants) - 1
+    algos = "   ".join(f"{LABELS[k] + ' ' + cols:>{width}}" for k in KINDS)
+    print(f"\n{'ms per update (' + cols + ')':30} {'B':>3} {'plain':>7}   {algos}")
+    for name, batch_size, s in rows:
+        cells = "   ".join(" ".join(f"{_ms(s[f'{k} {v}']):7.3f}" for v in variants) for k in KINDS)
+        print(f"{name:30} {batch_size:>3} {_ms(s['plain']):7.3f}   {cells}")
+
+    def ratios(s: dict[str, list[float]], num: str, den: str) -> str:
+        return " ".join(
+            f"{_ratio(s[f'{num} {v}'], s[den] if den == 'plain' else s[f'{den} {v}']):5.2f}"
+            for v in variants
+        )
+
+    width = 6 * len(variants) - 1
+    heads = "   ".join(f"{h:>{width}}" for h in ("ADFQ/plain", "ADFQ/DQN", "ADFQ/DDQN"))
+    fast_col = "   fast/eager ADFQ DQN DDQN" if args.fast else ""
+    print(f"\n{'ratios (' + cols + ')':30} {'B':>3}   {heads}{fast_col}")
+    for name, batch_size, s in rows:
+        line = (
+            f"{name:30} {batch_size:>3}   {ratios(s, 'adfq', 'plain')}   "
+            f"{ratios(s, 'adfq', 'dqn')}   {ratios(s, 'adfq', 'double_dqn')}"
+        )
+        if args.fast:
+            line += "   " + " ".join(
+                f"{_ratio(s[f'{k} fast'], s[f'{k} eager']):5.2f}" for k in KINDS
             )
-            fns["post"] = partial(adfq_update, *args_post)
-            fns["fast"] = partial(fast_adfq_update, *args_post)
-            times = _median_ms(fns, args.repeats)
-            post, fast = times["post"], times["fast"]
-            print(
-                f"{name:30} {batch_size:>3} {times['adfq']:8.3f} {times['dqn']:8.3f} "
-                f"{times['double_dqn']:8.3f} {times['adfq'] / times['dqn']:9.2f} "
-                f"{times['adfq'] / times['double_dqn']:10.2f} {post:13.3f} {fast:8.3f}"
-            )
-    print()
-    print("ADFQ posterior alone vs the Q-learning max, batch 32 (|A| sweep)")
+        print(line)
+    print("targets: ATTN ADFQ/plain <= 0.6; ADFQ/DQN <= 1.15 on every network")
+    if warmups:
+        print("\ncompile warm-up (the fast learner's first update), s")
+        for name, batch_size, kind, seconds in warmups:
+            print(f"{name:30} {batch_size:>3} {LABELS[kind]:>5} {seconds:7.1f}")
+
+
+def _posterior(args: argparse.Namespace, clock: _Clock) -> None:
+    print("\nADFQ posterior alone vs the Q-learning max, batch 32 (|A| sweep)")
     print(f"{'|A|':>4} {'adfq_update ms':>15} {'fast_adfq ms':>13} {'max ms':>8} {'adfq/max':>9}")
-    for num_actions in (2, 4, 9, 18, 36, 72):
+    for num_actions in (2, 4, 9, 12, 18, 36, 72):
         x = (
             torch.randn(32),
             torch.rand(32) + 0.1,
@@ -115,18 +198,41 @@ def main() -> None:
             0.99,
             torch.zeros(32, dtype=torch.bool),
         )
-        t = _median_ms(
+        t = _samples(
             {
                 "adfq": partial(adfq_update, *x),
                 "fast": partial(fast_adfq_update, *x),
                 "max": partial(torch.amax, x[2], 1),
             },
             args.repeats,
+            clock,
         )
         print(
-            f"{num_actions:>4} {t['adfq']:15.3f} {t['fast']:13.3f} {t['max']:8.4f} "
-            f"{t['adfq'] / t['max']:9.0f}"
+            f"{num_actions:>4} {_ms(t['adfq']):15.3f} {_ms(t['fast']):13.3f} "
+            f"{_ms(t['max']):8.4f} {_ratio(t['adfq'], t['max']):9.0f}"
         )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=200, help="timed rounds")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--batches", default="32", help="comma-separated batch sizes (default: 32)")
+    parser.add_argument("--no-fast", dest="fast", action="store_false", help="skip learner.compile")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    args = parser.parse_args()
+    if args.device == "cuda" and not torch.cuda.is_available():
+        sys.exit("bench/learner_step.py: --device cuda: no CUDA device is available here")
+    args.batches = [int(b) for b in args.batches.split(",")]
+    torch.set_num_threads(args.threads)
+    clock = _Clock(torch.device(args.device), args.threads)
+    gpu = f" ({torch.cuda.get_device_name()})" if args.device == "cuda" else ""
+    print(
+        f"torch {torch.__version__}, {args.device}{gpu}, {args.threads} CPU thread(s), "
+        f"{clock.label}, median of {args.repeats} interleaved rounds"
+    )
+    _updates(args, clock)
+    _posterior(args, clock)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ by one every ``publish_every`` updates and is what actors see; ``policy_lag`` in
 ``version - weights_version`` of the sampled transitions. Checkpoints hold the online and target
 weights, the optimiser state, step, version and the target updater's phase (safetensors + JSON
 metadata, written durably with the previous one kept), so a resumed learner continues exactly
-and versions only grow.
+and versions only grow. With ``learner.compile`` the loss runs through ``torch.compile``
+(``compile_terms`` in ``adfq.losses``); the default path is the eager one, exactly reproducible.
 
 No sockets, no threads; the Zenoh learner service wraps it.
 """
@@ -81,6 +82,8 @@ class LearnerCore:
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learner.lr, fused=True)
         # Importance weights only where the replay makes them (uniform replay's are all ones).
         self.loss.use_prioritized_weights = cfg.replay.prioritized
+        if cfg.learner.compile:
+            self.loss.compile_terms()
         self.step = 0
         self.version = 0
 
@@ -113,8 +116,10 @@ class LearnerCore:
         values = list(terms.values())
         clip = self.cfg.learner.grad_clip
         if clip > 0:
-            names.append("grad_norm")
-            values.append(_clip_grad_norm(self.params, clip))
+            grads = [p.grad for p in self.params if p.grad is not None]
+            norm, scale = _clip_scale(grads, clip)
+            names += ["grad_norm", "_clip_scale"]
+            values += [norm, scale]
         versions = batch.get("weights_version", None)
         if versions is not None:
             names += ["_version_sum", "_version_min"]
@@ -125,6 +130,10 @@ class LearnerCore:
         loss = metrics["loss"]
         if not math.isfinite(loss):
             raise TrainingDiverged(self.step, metrics, self.cfg.algo.kind)
+        # Multiplying by exactly 1 leaves every gradient as it is: the pass over them (about
+        # 0.3 ms of a 12 ms ATTN update) is made only when the norm is clipped.
+        if clip > 0 and metrics.pop("_clip_scale") != 1.0:
+            torch._foreach_mul_(grads, scale)
         self._adam_step()
         self.target_updater.step()
         if versions is not None:
@@ -248,10 +257,10 @@ class LearnerCore:
         self.version = int(meta["version"])
 
 
-def _clip_grad_norm(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
-    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` (L2, every gradient on one device)
-    in four tensor ops, without its per-call device grouping; returns the total norm (0-d)."""
-    grads = [p.grad for p in params if p.grad is not None]
+def _clip_scale(grads: list[torch.Tensor], max_norm: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The total L2 norm of ``grads`` and the factor ``torch.nn.utils.clip_grad_norm_(params,
+    max_norm)`` multiplies them by (every gradient on one device), 0-d each, in three tensor
+    ops without its per-call device grouping; the caller multiplies, only when the factor is
+    not 1."""
     norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    torch._foreach_mul_(grads, (max_norm / (norm + 1e-6)).clamp(max=1.0))
-    return norm
+    return norm, (max_norm / (norm + 1e-6)).clamp(max=1.0)
