@@ -308,7 +308,10 @@ def test_a_tiny_cartpole_grid_runs_every_point_once(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_a_killed_sweep_resumes_without_rerunning_finished_trials(tmp_path: Path) -> None:
     folder = tmp_path / "k"
-    args = ["k", *TINY, "--grid", "learner.lr=1e-3,5e-4", "--seeds", "2", "--run-dir", str(folder)]
+    # Six points on one worker: after the kill at the first COMPLETE, the resumed sweep still
+    # has several trials ahead when Ctrl-C reaches it (with four, it could finish first).
+    lrs = "learner.lr=1e-3,5e-4,2e-4"
+    args = ["k", *TINY, "--grid", lrs, "--seeds", "2", "--run-dir", str(folder)]
     first = _start(*args)
     try:
         _wait_for(folder, "k", lambda ts: any(t.state.name == "COMPLETE" for t in ts))
@@ -345,7 +348,7 @@ def test_a_killed_sweep_resumes_without_rerunning_finished_trials(tmp_path: Path
     assert out.returncode == 0, out.stderr + out.stdout
     after = _trials(folder, "k")
     finished = Counter(_point(t) for t in after if t.state.name in FINISHED)
-    assert len(finished) == 4 and set(finished.values()) == {1}
+    assert len(finished) == 6 and set(finished.values()) == {1}
     by_number = {t.number: t for t in after}
     for number, value in complete.items():
         assert by_number[number].state.name == "COMPLETE" and by_number[number].value == value
