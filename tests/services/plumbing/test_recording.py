@@ -20,7 +20,7 @@ from services.plumbing import recording, wire
 from services.plumbing.recording import Recorder
 
 RUN = "rec-run"
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def batch(seq: int, n: int = 4) -> wire.TransitionBatch:

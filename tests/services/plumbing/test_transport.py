@@ -27,7 +27,7 @@ from services.plumbing.transport import Keys
 
 RUN = "transport-test"
 KEYS = Keys(RUN)
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def batch(seq: int, actor: str = "actor-0") -> wire.TransitionBatch:
