@@ -314,6 +314,12 @@ def _run_ch7(
         "",
     ]
     lines += [f"- {k}: {v}" for k, v in THESIS_CH7.items()]
+    lines += [
+        "",
+        "What separates these settings from the thesis (every suspect screened, the planner-clone",
+        'probe, the 3-seed confirmation): docs/reproducing.md, section "Chapter 7: what',
+        'separates the main job from the thesis".',
+    ]
     if budget <= 0:
         lines += ["", "The search planner was not run (`--planner-budget 0`)."]
     lines += ["", "Figures: " + ", ".join(p.name for k, p in paths.items() if k.startswith("fig"))]
