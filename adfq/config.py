@@ -39,6 +39,7 @@ __all__ = [
     "dump_toml",
     "format_validation_error",
     "load_config",
+    "parse_value",
     "preset",
     "preset_text",
 ]
@@ -470,7 +471,7 @@ def preset(name: str) -> RunConfig:
     return RunConfig.model_validate(PRESETS[name])
 
 
-def _parse_value(text: str) -> Any:
+def parse_value(text: str) -> Any:
     """A TOML literal (``1e-3``, ``true``, ``[64, 64]``, ``"x"``) or else the raw string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
@@ -492,7 +493,7 @@ def _apply_override(data: dict[str, Any], override: str) -> None:
         if not isinstance(child, dict):
             raise ValueError(f"override {override!r}: {'.'.join(parts[: i + 1])} is not a section")
         node = child
-    node[parts[-1]] = _parse_value(value.strip())
+    node[parts[-1]] = parse_value(value.strip())
 
 
 def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from adfq.config import RunConfig, _parse_value, format_validation_error, load_config
+from adfq.config import RunConfig, format_validation_error, load_config, parse_value
 
 if TYPE_CHECKING:
     pass
@@ -172,7 +172,7 @@ def parse_grid_option(text: str) -> tuple[str, list[Any]]:
         items = [item.strip() for item in _split_top_level(values)]
         if not all(items):
             raise SweepError(f"--grid {text!r}: an empty value; {example}") from None
-        parsed = [_parse_value(item) for item in items]
+        parsed = [parse_value(item) for item in items]
     if not parsed:
         raise SweepError(f"--grid {text!r}: {example}")
     return key, parsed
