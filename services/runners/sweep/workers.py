@@ -271,6 +271,9 @@ def run_sweep(
             repair(study, settings)
         lock.share()
         ctx = multiprocessing.get_context("spawn")
+        # SIGINT and SIGTERM both stop the sweep cleanly, also when it was started with SIGINT
+        # ignored (a background job of a script, nohup): Python then installs no handler.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.default_int_handler)
         for i in range(workers):
             p = ctx.Process(target=_worker, args=(folder, name, settings, i), name=f"sweep-{i}")
