@@ -300,10 +300,7 @@ def _tracking(ctx: EvalContext) -> Result:
     per_set = ctx.episodes or ev.protocol_episodes
     if per_set == 0:
         return out
-    probe = ctx.env()
-    u = probe.unwrapped
-    q, v_max, n = float(u.q), float(u.v_max), int(u.num_targets)
-    probe.close()
+    q, v_max, n = _tracking_task(ctx)
     out.update(_play_sets(ctx, tracking_sets(q, v_max, n, per_set, ctx.base_seed), n))
     out["protocol_episodes"] = per_set
     return out
@@ -316,15 +313,23 @@ def _tracking_report(ctx: EvalContext) -> Result:
     thesis's tables (``navigation/train_discovery``, ``in-sight/q=0.02_J_bar``, ...)."""
     from envs.tracking.evaluation import protocol_sets
 
-    probe = ctx.env()
-    n = int(probe.unwrapped.num_targets)
-    probe.close()
+    n = _tracking_task(ctx)[2]
     wanted = ("two-target",) if n >= 2 else ("in-sight", "navigation", "discovery")
     per_set = ctx.episodes or ctx.cfg.evaluator.protocol_episodes or 10
     out: Result = _play_sets(ctx, protocol_sets(per_set, ctx.base_seed, protocols=wanted), n)
     out["protocol_episodes"] = per_set
     out["base_seed"] = ctx.base_seed
     return out
+
+
+def _tracking_task(ctx: EvalContext) -> tuple[float, float, int]:
+    """(q, v_max, number of targets) of the run's tracking env, from one throwaway instance."""
+    probe = ctx.env()
+    u = probe.unwrapped
+    try:
+        return float(u.q), float(u.v_max), int(u.num_targets)
+    finally:
+        probe.close()
 
 
 def _play_sets(ctx: EvalContext, sets: list[Any], num_targets: int) -> Result:
