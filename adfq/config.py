@@ -65,6 +65,11 @@ class EnvConfig(_Model):
     num_envs: int = Field(
         default=1, ge=1, le=1024, description="environments stepped by each actor"
     )
+    vector: Literal["sync", "async"] = Field(
+        default="sync",
+        description="how an actor steps its envs: gymnasium's SyncVectorEnv in its own process,"
+        " or AsyncVectorEnv with a worker process per env (for expensive envs, e.g. stand-up)",
+    )
 
 
 class AlgoConfig(_Model):

@@ -8,6 +8,7 @@ dependencies) loads only when that env is made.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import gymnasium
@@ -46,15 +47,20 @@ def env_factory(env_id: str, kwargs: dict[str, Any] | None = None) -> Callable[[
     """A zero-argument constructor of env `env_id` (what actors, learner and evaluator build).
 
     ``ale:<Game>`` ids build the Atari pipeline of ``envs.atari``; anything else goes through
-    ``gymnasium.make`` with the project's ids registered.
+    ``gymnasium.make`` with the project's ids registered. The constructor pickles by reference,
+    so a fresh worker process (``AsyncVectorEnv``) imports this package, and so the ids, first.
     """
     options = dict(kwargs or {})
     if env_id.startswith("ale:"):
         from envs.atari import make_atari
 
-        game = env_id.removeprefix("ale:")
-        return lambda: make_atari(game, **options)
-    return lambda: gymnasium.make(env_id, **options)
+        return partial(make_atari, env_id.removeprefix("ale:"), **options)
+    return partial(make_env, env_id, options)
+
+
+def make_env(env_id: str, options: dict[str, Any]) -> gymnasium.Env:
+    """``gymnasium.make(env_id, **options)`` with the project's ids registered."""
+    return gymnasium.make(env_id, **options)
 
 
 def env_spaces(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[Any, int]:

@@ -3,8 +3,10 @@
 
 No sockets, no threads: the Zenoh actor service calls ``set_weights`` when a newer weights version
 arrives (a cheap in-place copy) and ``step`` in its loop, and encodes every returned
-``wire.TransitionBatch``. Envs are seeded from (run seed, actor id, env index) once; later
-resets draw from each env's own seeded generator, so an actor's stream is reproducible. The
+``wire.TransitionBatch``. The envs are one gymnasium vector env (``env.vector``: sync, or
+async with a worker process per env; ``services.actor.vector``), each seeded from (run seed,
+actor id, env index) once; later resets draw from each env's own seeded generator, so an
+actor's stream is reproducible and the same either way. The
 behaviour policy is Thompson sampling or epsilon-greedy (annealed on the run's global step estimate
 ``local env steps x num_actors``, or a fixed Ape-X epsilon per actor).
 
@@ -34,6 +36,7 @@ from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.nets import build_network
 from adfq.policies import LinearSchedule, Policy, apex_epsilon, rho_bounds
 from envs import env_factory
+from services.actor import vector
 from services.plumbing import wire
 
 __all__ = ["ActorCore", "make_env_factory"]
@@ -50,7 +53,8 @@ class ActorCore:
     Args:
         cfg: the run config.
         actor_id: 0 .. num_actors - 1 (seeds and the Ape-X epsilon depend on it).
-        env_factory: builds one env (``make_env_factory(cfg.env)`` by default).
+        env_factory: builds one env (``make_env_factory(cfg.env)`` by default); with
+            ``env.vector = "async"`` it must pickle.
         incarnation: identifies this start of the actor; a fresh random value by default so a
             restarted actor is told apart from the old one by replay.
 
@@ -71,17 +75,6 @@ class ActorCore:
         self.incarnation = (
             incarnation if incarnation is not None else int.from_bytes(os.urandom(6), "little")
         )
-        factory = env_factory or make_env_factory(cfg.env)
-        self.envs = [factory() for _ in range(cfg.env.num_envs)]
-        space = self.envs[0].action_space
-        if not isinstance(space, gym.spaces.Discrete):
-            raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
-        self.num_actions = int(space.n)
-        self.observation_space = self.envs[0].observation_space
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(derive_seed(cfg.seed, "actor-net", actor_id))
-            self.net = build_network(cfg, self.observation_space, self.num_actions)
-        self.net.eval().requires_grad_(False)
         self.version = -1
         schedule = LinearSchedule(
             cfg.algo.eps_start, cfg.algo.eps_end, cfg.algo.eps_fraction, cfg.learner.total_steps
@@ -101,12 +94,17 @@ class ActorCore:
             thompson_draw=cfg.algo.thompson_draw,
             rho_bounds=rho_bounds(cfg.algo.var_floor, cfg.algo.var_ceiling),
         )
-        self._obs = [
-            env.reset(seed=derive_seed(cfg.seed, "env", actor_id, i))[0]
-            for i, env in enumerate(self.envs)
-        ]
-        self._ep_return = [0.0] * len(self.envs)
-        self._ep_length = [0] * len(self.envs)
+        self.num_envs = cfg.env.num_envs
+        self.envs = vector.make_vector_env(
+            env_factory or make_env_factory(cfg.env), self.num_envs, cfg.env.vector
+        )
+        try:
+            self._build(cfg, actor_id)
+        except BaseException:
+            self.envs.close()  # an async pool's workers would outlive a failed start
+            raise
+        self._ep_return = [0.0] * self.num_envs
+        self._ep_length = [0] * self.num_envs
         self.env_steps = 0
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
@@ -116,6 +114,21 @@ class ActorCore:
         self.seq = 0
         self._rate_t0 = time.perf_counter()
         self._rate_steps0 = 0
+
+    def _build(self, cfg: RunConfig, actor_id: int) -> None:
+        """The network that fits the envs' spaces, and the envs' first, seeded observations."""
+        space = self.envs.single_action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
+        self.num_actions = int(space.n)
+        self.observation_space = self.envs.single_observation_space
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(derive_seed(cfg.seed, "actor-net", actor_id))
+            self.net = build_network(cfg, self.observation_space, self.num_actions)
+        self.net.eval().requires_grad_(False)
+        self._obs = vector.reset(
+            self.envs, [derive_seed(cfg.seed, "env", actor_id, i) for i in range(self.num_envs)]
+        )
 
     @property
     def global_step(self) -> int:
@@ -145,7 +158,7 @@ class ActorCore:
         """Act once in every env and keep the transitions for the next ``take``: many steps
         become one TensorDict (one replay insert) instead of one each."""
         self._pending.append(self._act())
-        self._pending_count += len(self.envs)
+        self._pending_count += self.num_envs
 
     def take(self) -> TensorDict | None:
         """The transitions of every ``act`` since the last ``take``/``flush``, [N] in step
@@ -160,26 +173,19 @@ class ActorCore:
     def _act(self) -> _Step:
         """Act once in every env: this step's columns, as numpy arrays and Python lists (the
         tensors are made once per TensorDict, in ``_rows``)."""
-        obs = _stack(self._obs)
+        obs = self._obs
         with torch.no_grad():
-            actions = self.policy(self.net(torch.from_numpy(obs)), self.global_step).tolist()
-        next_obs, rewards, terms, truncs = [], [], [], []
-        for i, env in enumerate(self.envs):
-            o, r, term, trunc, _ = env.step(actions[i])
-            term, trunc, r = bool(term), bool(trunc), float(r)
-            next_obs.append(o)
-            rewards.append(r)
-            terms.append(term)
-            truncs.append(trunc)
-            self._ep_return[i] += r
+            chosen = self.policy(self.net(torch.from_numpy(obs)), self.global_step)
+        next_obs, reward, term, trunc, self._obs = vector.step(self.envs, chosen.numpy())
+        actions, rewards = chosen.tolist(), reward.tolist()
+        terms, truncs = term.tolist(), trunc.tolist()
+        for i in range(self.num_envs):
+            self._ep_return[i] += rewards[i]
             self._ep_length[i] += 1
-            if term or trunc:
-                self._end_episode(i, truncated=trunc and not term)
-                self._obs[i] = env.reset()[0]
-            else:
-                self._obs[i] = o
-        self.env_steps += len(self.envs)
-        return obs, actions, rewards, _stack(next_obs), terms, truncs, self.version
+            if terms[i] or truncs[i]:
+                self._end_episode(i, truncated=truncs[i] and not terms[i])
+        self.env_steps += self.num_envs
+        return obs, actions, rewards, next_obs, terms, truncs, self.version
 
     def _end_episode(self, i: int, truncated: bool) -> None:
         self.episodes += 1
@@ -190,7 +196,7 @@ class ActorCore:
                 "return": self._ep_return[i],
                 "length": self._ep_length[i],
                 "truncated": truncated,
-                "env_steps": self.env_steps + len(self.envs),
+                "env_steps": self.env_steps + self.num_envs,
                 "version": self.version,
             }
         )
@@ -222,6 +228,10 @@ class ActorCore:
         self.seq += 1
         return batch
 
+    def close(self) -> None:
+        """Close the envs (and, with ``env.vector = "async"``, end their worker processes)."""
+        self.envs.close()
+
     def pop_episodes(self) -> list[dict[str, Any]]:
         """Episodes finished since the last call: env, return, length, truncated, version."""
         out, self._finished = self._finished, []
@@ -251,12 +261,6 @@ class ActorCore:
 _Step = tuple[np.ndarray, list[int], list[float], np.ndarray, list[bool], list[bool], int]
 """One ``_act``: obs [E, *obs], actions, rewards, next obs [E, *obs], terminated, truncated,
 weights version."""
-
-
-def _stack(frames: list[Any]) -> np.ndarray:
-    """Stacked observations [E, *obs] as the wire carries them: uint8 kept, the rest float32."""
-    obs = np.stack(frames) if len(frames) > 1 else np.array(frames[0])[None]  # a copy either way
-    return obs if obs.dtype in (np.uint8, np.float32) else obs.astype(np.float32)
 
 
 def _rows(steps: list[_Step]) -> TensorDict:

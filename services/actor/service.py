@@ -138,6 +138,7 @@ class ActorService:
             self._read_acks(timeout=0.05)
             self._resend_if_due()
         self._publish_stats()
+        self.core.close()
 
     def _read_acks(self, timeout: float) -> None:
         sample = self.acks_in.recv(timeout=timeout)
