@@ -191,6 +191,17 @@ class ReplayConfig(_Model):
     """The replay service: TorchRL buffer, sampler, Reverb-style rate limiter, snapshots."""
 
     capacity: int = Field(default=50_000, ge=1, description="transitions kept (oldest overwritten)")
+    storage: Literal["memory", "memmap"] = Field(
+        default="memory",
+        description="where the buffer lives: RAM, or memory-mapped files in the run folder "
+        "(replay/memmap/, TorchRL LazyMemmapStorage) for a capacity beyond RAM",
+    )
+    compact_next_obs: bool = Field(
+        default=False,
+        description="store each next/observation that equals a later row's observation, bit "
+        "for bit, as an offset to it (exact: samples are unchanged; about half the bytes for "
+        "ATTN); memory storage only",
+    )
     prioritized: bool = Field(
         default=False, description="prioritised replay (TorchRL PrioritizedSampler)"
     )
@@ -234,6 +245,12 @@ class ReplayConfig(_Model):
         ge=0,
         description="the replay service records every k-th transition batch to MCAP (0: none)",
     )
+
+    @model_validator(mode="after")
+    def _check(self) -> ReplayConfig:
+        if self.compact_next_obs and self.storage != "memory":
+            raise ValueError("compact_next_obs needs storage = 'memory'")
+        return self
 
 
 class LearnerConfig(_Model):

@@ -2,9 +2,9 @@
 
 A run folder holds the resolved `config.toml` (written once, atomically, so every process
 of the run and a resumed run read the same config), the learner's checkpoints, the replay's
-snapshot and append log, the services' MCAP recordings and logs, the launcher's
-`launch.json` / `budget.json` / `run.lock`, the `--secure` secrets and the outputs of
-`evaluate` and `plot`. Files that let someone join or take over the run (`launch.json`,
+snapshot and append log, the services' MCAP recordings and logs, TensorBoard event files,
+the launcher's `launch.json` / `budget.json` / `run.lock`, the `--secure` secrets and the
+outputs of `evaluate` and `plot`. Files that let someone join or take over the run (`launch.json`,
 `run.lock`, `secrets/`) are owner-only.
 """
 
@@ -121,10 +121,20 @@ class RunDir:
         """The replay's append log folder (batches since the last snapshot)."""
         return self.replay / "log"
 
+    @property
+    def replay_memmap(self) -> Path:
+        """The memory-mapped replay buffer's files (`replay.storage = "memmap"`)."""
+        return self.replay / "memmap"
+
     # recordings, logs, outputs ---------------------------------------------------------
     @property
     def recordings(self) -> Path:
         return self.root / "recordings"
+
+    @property
+    def tensorboard(self) -> Path:
+        """TensorBoard event files (`services.watchers.tensorboard`)."""
+        return self.root / "tensorboard"
 
     @property
     def logs(self) -> Path:

@@ -1,9 +1,11 @@
 """Replay core: the experience replay of DQN / Deep ADFQ (thesis 5.2) with the bookkeeping a
 distributed replay service needs, and no sockets or threads.
 
-Storage and sampling are TorchRL's: a ``ReplayBuffer`` over a ``LazyTensorStorage`` with a
-``RandomSampler`` (uniform, with replacement) or a ``PrioritizedSampler`` (proportional
-prioritised replay [111], alpha / beta, importance weights). On top of it:
+Storage and sampling are TorchRL's: a ``ReplayBuffer`` over a ``LazyTensorStorage`` (RAM) or,
+with ``replay.storage = "memmap"``, a ``LazyMemmapStorage`` (files in ``memmap_dir``, so the
+capacity may exceed RAM), with a ``RandomSampler`` (uniform, with replacement) or a
+``PrioritizedSampler`` (proportional prioritised replay [111], alpha / beta, importance
+weights). On top of it:
 
 * a samples-per-insert rate limiter with an error window, Reverb's ``SampleToInsertRatio``:
   with ``spi`` the target ratio, ``m`` the minimum size and ``e`` the window,
@@ -17,7 +19,15 @@ prioritised replay [111], alpha / beta, importance weights). On top of it:
 * snapshots that hold the buffer only for a copy: ``snapshot_state()`` clones the filled part
   of the storage (and priorities, writer cursor, counters) and ``write_snapshot`` writes that
   copy to disk (safetensors + JSON metadata, atomic rename), so a service can sample and insert
-  again while the file is written; ``restore`` replaces the contents with a snapshot.
+  again while the file is written; ``restore`` replaces the contents with a snapshot. A memmap
+  buffer is its own copy: its snapshot holds no rows, only the metadata (and priorities) of that
+  moment, written after the memmap files are fsynced; ``restore`` reopens the files in place.
+  That is exact together with an append log written *before* each insert (the service's order):
+  every slot written after the snapshot is written again, with the same rows, when the log's
+  batches since it are re-inserted, and the other slots still hold what the snapshot saw.
+
+With ``replay.compact_next_obs`` the storage keeps ``next/observation`` only where it is not a
+later row's observation (``services.replay.compact``); samples and snapshots are unchanged.
 
 Thread-safety: none inside. A service that writes snapshots on another thread must hold its own
 lock around every call into the core and release it before ``write_snapshot``.
@@ -34,6 +44,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,10 +53,18 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, ReplayBuffer
+from torchrl.data import (
+    LazyMemmapStorage,
+    LazyTensorStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    ReplayBuffer,
+    TensorStorage,
+)
 
 from adfq.config import ReplayConfig
 from services.plumbing.atomic import write_durably
+from services.replay.compact import OBS_REF, NextObsCompactor
 
 # TorchRL announces every storage it allocates at INFO, in colour, on its own stdout handler;
 # a service's console and log files keep only TorchRL's warnings.
@@ -56,7 +75,8 @@ __all__ = ["ReplayCore", "ReplaySnapshot", "SNAPSHOT_SCHEMA"]
 MAX_MISSING = 1024
 """Per actor, how many skipped sequence numbers are remembered so that a late one still counts."""
 SNAPSHOT_SCHEMA = "adfq.replay.snapshot/2"
-"""Version 2: the TensorDict layout (flattened keys, `data.next.observation`, ...)."""
+"""Version 2: the TensorDict layout (flattened keys, `data.next.observation`, ...); its
+``storage`` entry ("memmap": no rows, they stay in the memmap files) is "memory" when absent."""
 
 
 @dataclass
@@ -83,6 +103,8 @@ class ReplaySnapshot:
     data: dict[str, torch.Tensor]
     priorities: torch.Tensor | None
     meta: dict[str, Any] = field(default_factory=dict)
+    memmap_dir: Path | None = None
+    """The memmap files to fsync before the snapshot is written (memmap storage only)."""
 
 
 class ReplayCore:
@@ -94,13 +116,16 @@ class ReplayCore:
             here mean: ``min_size`` 1, ``samples_per_insert`` 0 (no limiter), ``error_window``
             ``2 max(1, spi)``.
         seed: seed of the sampler's generator (same seed and same calls -> same samples).
+        memmap_dir: the folder of the memmap storage's files (reopened by ``restore``); None
+            with ``storage = "memmap"`` uses a temporary folder, and such a replay cannot be
+            snapshotted.
 
     Raises:
         ValueError: when the rate limiter's error window is too small to ever let both the
             learner and the actors proceed (Reverb requires e >= 2 max(1, spi)).
     """
 
-    def __init__(self, cfg: ReplayConfig, *, seed: int = 0) -> None:
+    def __init__(self, cfg: ReplayConfig, *, seed: int = 0, memmap_dir: Path | None = None) -> None:
         spi = cfg.samples_per_insert or 0.0
         window = 2 * max(1.0, spi) if cfg.error_window is None else cfg.error_window
         if spi > 0 and window < 2 * max(1.0, spi):
@@ -113,19 +138,24 @@ class ReplayCore:
         self.samples_per_insert: float = spi
         self.error_window: float = window
         self._seed = seed
+        self.memmap_dir = None if memmap_dir is None else Path(memmap_dir)
         self._reset()
 
-    def _reset(self) -> None:
+    def _reset(self, storage: TensorStorage | None = None) -> None:
+        """Empty the replay (or adopt `storage`, already filled) with a fresh sampler."""
         cfg = self.cfg
         sampler = (
             PrioritizedSampler(cfg.capacity, cfg.alpha, cfg.beta, eps=cfg.priority_eps)
             if cfg.prioritized
             else RandomSampler()
         )
+        if storage is None and cfg.storage == "memmap":
+            storage = LazyMemmapStorage(cfg.capacity, scratch_dir=self.memmap_dir, existsok=True)
+        elif storage is None:
+            storage = LazyTensorStorage(cfg.capacity)
         self._generator = torch.Generator().manual_seed(self._seed)
-        self._buffer = ReplayBuffer(
-            storage=LazyTensorStorage(cfg.capacity), sampler=sampler, generator=self._generator
-        )
+        self._buffer = ReplayBuffer(storage=storage, sampler=sampler, generator=self._generator)
+        self._compact = NextObsCompactor(cfg.capacity) if cfg.compact_next_obs else None
         self._columns: list[tuple[tuple[str, ...], torch.Tensor]] = []
         self._columns_of: object = None
         self.obs_spec: tuple[tuple[int, ...], torch.dtype] | None = None
@@ -188,9 +218,24 @@ class ReplayCore:
         if self.obs_spec is None:
             obs = batch["observation"]
             self.obs_spec = (tuple(obs.shape[1:]), obs.dtype)
-        self._buffer.extend(batch)
+        if self._compact is None:
+            self._buffer.extend(batch)
+        else:  # in chunks of at most the capacity, so that no chunk overwrites itself
+            for start in range(0, n, self.cfg.capacity):
+                self._buffer.extend(self._pack(batch[start : start + self.cfg.capacity]))
         self.inserted += n
         return True
+
+    def _pack(self, batch: TensorDict) -> TensorDict:
+        """`batch` [N <= C] compacted for the N slots the writer fills next."""
+        assert self._compact is not None
+        cursor = int(self._buffer.writer.state_dict()["_cursor"])
+        slots = (cursor + torch.arange(len(batch))) % self.cfg.capacity
+        old_refs = None
+        if len(self):
+            refs = dict(self._stored_columns())[OBS_REF]
+            old_refs = refs.index_select(0, slots[slots < len(self)])
+        return self._compact.pack(batch, slots, old_refs)
 
     def already_has(self, actor_id: str | int, incarnation: str | int, seq: int) -> bool:
         """Whether message `seq` of this actor incarnation was inserted already (a resend)."""
@@ -266,13 +311,20 @@ class ReplayCore:
         raw, info = self._buffer.sampler.sample(storage, batch_size)
         index = torch.as_tensor(raw).long()
         weight = info.get("priority_weight")
-        td = _gather(self._stored_columns(), index)
+        td = self._rows(index)
         td["priority_weight"] = (
             torch.ones(batch_size) if weight is None else torch.as_tensor(weight).float()
         )
         td["index"] = index
         self.sampled += batch_size
         return td, index
+
+    def _rows(self, index: torch.Tensor) -> TensorDict:
+        """Stored rows `index` [B] in the wire layout (``next/observation`` rebuilt if compact)."""
+        td = _gather(self._stored_columns(), index)
+        if self._compact is not None:
+            self._compact.unpack(td, index, dict(self._stored_columns())[("observation",)])
+        return td
 
     def _stored_columns(self) -> list[tuple[tuple[str, ...], torch.Tensor]]:
         """The storage's column tensors [capacity, ...] by key path (looked up again only when
@@ -302,33 +354,43 @@ class ReplayCore:
         if self.cfg.prioritized:
             self._buffer.update_priority(indices, torch.as_tensor(priorities).float().reshape(-1))
 
-    def _priorities(self, n: int) -> torch.Tensor | None:
+    def _priorities(self, n: int) -> tuple[torch.Tensor | None, float | None]:
+        """The raw priorities [n] of the stored rows and the sampler's max priority."""
         if not self.cfg.prioritized:
-            return None
-        sampler = self._buffer.sampler
-        # The sum tree holds (p + eps)^alpha; invert it to get the raw priorities back.
-        tree = torch.as_tensor(sampler._sum_tree[torch.arange(n)]).double()
+            return None, None
+        tree, max_priority = _priority_state(self._buffer.sampler, n)
         if self.cfg.alpha == 0:
-            return torch.ones(n)
-        raw = tree.pow(1.0 / self.cfg.alpha) - self.cfg.priority_eps
-        return raw.clamp_min(0.0).float()
+            return torch.ones(n), max_priority
+        # The sum tree holds (p + eps)^alpha; invert it to get the raw priorities back.
+        raw = tree.double().pow(1.0 / self.cfg.alpha) - self.cfg.priority_eps
+        return raw.clamp_min(0.0).float(), max_priority
 
     # ---- snapshots ----------------------------------------------------------------------------
 
     def snapshot_state(self) -> ReplaySnapshot:
-        """Copy the replay's contents (the only part that needs exclusive access)."""
+        """Copy the replay's contents (the only part that needs exclusive access); of a memmap
+        buffer, only its metadata and priorities.
+
+        Raises:
+            ValueError: a memmap buffer in a temporary folder (no ``memmap_dir``).
+        """
         n = len(self)
+        memmap = self.cfg.storage == "memmap"
+        if memmap and self.memmap_dir is None:
+            raise ValueError("a memmap replay without memmap_dir cannot be snapshotted")
         data: dict[str, torch.Tensor] = {}
-        if n:
-            stored = self._buffer.storage.get(torch.arange(n)).flatten_keys(".")
+        if n and not memmap:
+            stored = self._rows(torch.arange(n)).flatten_keys(".")
             data = {k: v.clone() for k, v in stored.items()}
+        priorities, max_priority = self._priorities(n)
         meta = {
             "schema": SNAPSHOT_SCHEMA,
+            "storage": self.cfg.storage,
             "size": n,
             "capacity": self.cfg.capacity,
             "prioritized": self.cfg.prioritized,
             "writer": {k: int(v) for k, v in self._buffer.writer.state_dict().items()},
-            "max_priority": self._max_priority(),
+            "max_priority": max_priority,
             "counters": {
                 "inserted": self.inserted,
                 "sampled": self.sampled,
@@ -336,13 +398,12 @@ class ReplayCore:
             },
             "actors": {a: {**vars(t), "missing": list(t.missing)} for a, t in self._actors.items()},
         }
-        return ReplaySnapshot(data=data, priorities=self._priorities(n), meta=meta)
-
-    def _max_priority(self) -> float | None:
-        if not self.cfg.prioritized:
-            return None
-        value = self._buffer.sampler._max_priority[0]
-        return None if value is None else float(value)
+        return ReplaySnapshot(
+            data=data,
+            priorities=priorities,
+            meta=meta,
+            memmap_dir=self.memmap_dir if memmap else None,
+        )
 
     @staticmethod
     def write_snapshot(snap: ReplaySnapshot, path: str | Path) -> Path:
@@ -354,6 +415,8 @@ class ReplayCore:
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        if snap.memmap_dir is not None:
+            _fsync_tree(snap.memmap_dir)
         tensors = {f"data.{k}": v.contiguous() for k, v in snap.data.items()}
         if snap.priorities is not None:
             tensors["priorities"] = snap.priorities.contiguous()
@@ -374,7 +437,8 @@ class ReplayCore:
 
         Raises:
             FileNotFoundError: no such file.
-            ValueError: not a replay snapshot, or one made with another capacity / sampler.
+            ValueError: not a replay snapshot, or one made with another capacity / sampler /
+                storage, or a memmap snapshot whose files are missing or of another capacity.
         """
         path = Path(path)
         if not path.exists():
@@ -392,20 +456,28 @@ class ReplayCore:
                 f"{path}: snapshot capacity/prioritized {meta['capacity']}/{meta['prioritized']} "
                 f"!= config {self.cfg.capacity}/{self.cfg.prioritized}"
             )
+        storage = meta.get("storage", "memory")
+        if storage != self.cfg.storage:
+            raise ValueError(f"{path}: snapshot storage {storage!r} != config {self.cfg.storage!r}")
         tensors = load_file(str(path))
         data = {k.removeprefix("data."): v for k, v in tensors.items() if k.startswith("data.")}
-        self._reset()
         n = int(meta["size"])
-        if n:
+        if storage == "memmap" and n:
+            self._reset(self._reopen_memmap(n))
+            obs = self._buffer.storage.get(torch.arange(1))["observation"]
+            self.obs_spec = (tuple(obs.shape[1:]), obs.dtype)
+        else:
+            self._reset()
+        if n and storage == "memory":
             self.obs_spec = (tuple(data["observation"].shape[1:]), data["observation"].dtype)
-            self._buffer.extend(TensorDict(data, batch_size=[n]).unflatten_keys("."))
-            if self.cfg.prioritized and "priorities" in tensors:
-                self._buffer.update_priority(torch.arange(n), tensors["priorities"])
-                if meta["max_priority"] is not None:
-                    self._buffer.sampler._max_priority = (
-                        torch.tensor(meta["max_priority"]),
-                        None,
-                    )
+            rows = TensorDict(data, batch_size=[n]).unflatten_keys(".")
+            if self._compact is not None:  # offsets must point at slots overwritten no earlier
+                cursor = int(meta["writer"]["_cursor"]) if n == self.cfg.capacity else 0
+                rows = self._compact.pack_ring(rows, (cursor + torch.arange(n)) % n)
+            self._buffer.extend(rows)
+        if n and self.cfg.prioritized and "priorities" in tensors:
+            self._buffer.update_priority(torch.arange(n), tensors["priorities"])
+            _set_max_priority(self._buffer.sampler, meta["max_priority"])
         self._buffer.writer.load_state_dict(meta["writer"])
         counters = meta["counters"]
         self.inserted = int(counters["inserted"])
@@ -414,6 +486,20 @@ class ReplayCore:
         self._actors = {a: _ActorTrack(**t) for a, t in meta["actors"].items()}
         self.restored_from = str(path)
         self.restored_meta = meta
+
+    def _reopen_memmap(self, n: int) -> TensorStorage:
+        """A storage over the memmap files in ``memmap_dir`` as they are, holding n rows."""
+        if self.memmap_dir is None or not (self.memmap_dir / "meta.json").exists():
+            raise ValueError(f"memmap snapshot: no memmap files in {self.memmap_dir}")
+        columns = TensorDict.load_memmap(self.memmap_dir)
+        if columns.batch_size[0] != self.cfg.capacity:
+            raise ValueError(
+                f"{self.memmap_dir}: memmap capacity {columns.batch_size[0]} != config "
+                f"{self.cfg.capacity}"
+            )
+        storage = TensorStorage(columns, max_size=self.cfg.capacity)
+        storage.load_state_dict({"_storage": {}, "initialized": True, "_len": n})
+        return storage
 
     # ---- stats --------------------------------------------------------------------------------
 
@@ -448,3 +534,39 @@ def _gather(columns: list[tuple[tuple[str, ...], torch.Tensor]], index: torch.Te
             node = node.setdefault(part, {})
         node[path[-1]] = column.index_select(0, index)
     return TensorDict(out, batch_size=[index.shape[0]])
+
+
+def _priority_state(sampler: PrioritizedSampler, n: int) -> tuple[torch.Tensor, float | None]:
+    """The sum tree's leaves [n] ((p + eps)^alpha) and the raw max priority of `sampler`.
+
+    The one place that reads TorchRL's priority internals, because its public API does not
+    cover a snapshot: ``state_dict()`` hands back the private C++ segment trees and the
+    ``_max_priority`` (value, index) tuple under those names (not tensors safetensors can
+    store), and ``dumps`` writes a folder of its own in place (not atomic, not inside our
+    fsynced snapshot file) with a Python loop over the whole capacity. So the public
+    ``state_dict()`` is read here, by its private keys.
+    """
+    state = sampler.state_dict()
+    value = state["_max_priority"][0]
+    leaves = torch.as_tensor(state["_sum_tree"][torch.arange(n)])
+    return leaves, None if value is None else float(value)
+
+
+def _set_max_priority(sampler: PrioritizedSampler, value: float | None) -> None:
+    """Give `sampler` a snapshot's max priority (new rows get it) through its public
+    ``state_dict`` / ``load_state_dict``; the counterpart of ``_priority_state``, same reason."""
+    state = sampler.state_dict()
+    state["_max_priority"] = None if value is None else (torch.tensor(value), None)
+    sampler.load_state_dict(state)
+
+
+def _fsync_tree(folder: Path) -> None:
+    """fsync every memmap file under `folder`: the rows written through the mapping reach the
+    disk before a snapshot that counts them (Linux writes a shared mapping's dirty pages back
+    on ``fsync`` of the file)."""
+    for path in sorted(folder.rglob("*.memmap")):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

@@ -15,7 +15,9 @@ the actors wait instead of their batches being dropped. Held batches queue here 
 batches from one that is gone (it resends after `actor.resend_after_s` of silence).
 
 Nothing acknowledged is lost when replay dies: each inserted batch is appended to the
-append log (`services.replay.log`) before its ack goes out, and a restart loads the latest
+append log (`services.replay.log`) before it is inserted (a memmap storage is written in place
+on disk, so the log must cover every slot the storage holds past the snapshot; see
+`services.replay.core`) and so before its ack goes out, and a restart loads the latest
 snapshot and re-inserts the log's batches since it (the budget and the per-actor sequence
 accounting continue where they were; what was not acknowledged the actors resend). Snapshots
 are copied in the loop and written by a background thread, so sampling pauses only for the
@@ -57,7 +59,9 @@ class ReplayService:
     def __init__(self, shell: ServiceShell) -> None:
         self.shell = shell
         cfg = shell.cfg
-        self.core = ReplayCore(cfg.replay_schedule(), seed=cfg.seed)
+        self.core = ReplayCore(
+            cfg.replay_schedule(), seed=cfg.seed, memmap_dir=shell.folder.replay_memmap
+        )
         self.snapshot_file = shell.folder.snapshot
         if self.snapshot_file.exists() or previous_path(self.snapshot_file).exists():
             _, used = load_latest(self.snapshot_file, self.core.restore, shell.log)
@@ -173,7 +177,8 @@ class ReplayService:
         control; a batch goes in when the limiter has room for its first transition, so a
         message larger than the limiter's window still gets in. Once the run's budget
         (`learner.total_steps` transitions) is inserted, nothing more is taken: the actors
-        wait, and the run ends within one message of its budget.
+        wait, and the run ends within one message of its budget. A batch is logged before it is
+        inserted, and nothing is inserted once the run folder belongs to a newer generation.
         """
         count = 0
         for sample in self.transitions.drain(limit=64):
@@ -197,12 +202,17 @@ class ReplayService:
             self._pending_ids.add(message_id)
             self._pending.append((batch, payload))
         while self._pending and self.core.inserted < self.budget and self.core.can_insert(1):
+            if not self.shell.may_write():
+                break
             batch, payload = self._pending.popleft()
+            message_id = (batch.actor_id, batch.incarnation, batch.seq)
             self._held[batch.actor_id] -= 1
-            self._pending_ids.discard((batch.actor_id, batch.incarnation, batch.seq))
-            added = self.core.add(batch.data, batch.actor_id, batch.incarnation, batch.seq)
-            if added and self.shell.may_write():
+            self._pending_ids.discard(message_id)
+            if self.core.already_has(*message_id):
+                self.core.count_duplicate(batch.actor_id)
+            else:
                 self.log.append(payload)
+                self.core.add(batch.data, *message_id)
                 self.shell.recorder.transitions(batch, encoded=payload)
             self._taken(batch)
         return count

@@ -21,12 +21,14 @@ __all__ = ["problems"]
 _LOG = logging.getLogger("adfq.launch")
 
 
-def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
+def problems(cfg: RunConfig, run_dir: Path, check_device: bool = True) -> list[str]:
     """One line per problem that would stop the run (empty: it may start).
 
     Args:
         cfg: the resolved run config.
         run_dir: the run folder (its checkpoint and snapshot are checked when present).
+        check_device: whether `learner.device` must exist on this machine (not where another
+            node runs the learner).
     """
     import gymnasium as gym
     import torch
@@ -54,7 +56,7 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
                 f"net.body: {cfg.net.body!r} does not fit {cfg.env.id} observations {shape}: {err}"
             ]
         device = cfg.learner.device
-        if device.startswith("cuda") and not torch.cuda.is_available():
+        if check_device and device.startswith("cuda") and not torch.cuda.is_available():
             return [f"learner.device: {device!r} is not available on this machine"]
         if device == "mps" and not torch.backends.mps.is_available():
             return [f"learner.device: {device!r} is not available on this machine"]
@@ -68,7 +70,7 @@ def problems(cfg: RunConfig, run_dir: Path) -> list[str]:
             (
                 "replay snapshot",
                 RunDir(run_dir).snapshot,
-                ReplayCore(cfg.replay_schedule()).restore,
+                ReplayCore(cfg.replay_schedule(), memmap_dir=RunDir(run_dir).replay_memmap).restore,
             ),
         )
         found = []
