@@ -132,6 +132,8 @@ class EvalProtocol:
             baseline's time per decision/plan in seconds.
         report: the thesis's full protocol, what ``adfq-train evaluate`` plays (None: ``run``).
         report_episodes: its episodes per set when none are asked for (None: the config's).
+        reference: what the thesis's agent reached, result key -> value (the dashboard's
+            reference lines; ``reproduce`` quotes them).
     """
 
     name: str
@@ -140,6 +142,7 @@ class EvalProtocol:
     baselines: Mapping[str, Callable[[float], PolicyFactory]] = field(default_factory=dict)
     report: Callable[[EvalContext], Result] | None = None
     report_episodes: int | None = None
+    reference: Mapping[str, float] = field(default_factory=dict)
 
 
 def default_make_env(cfg: RunConfig) -> Callable[..., Any]:
@@ -428,6 +431,15 @@ def run_protocol(protocol: EvalProtocol, ctx: EvalContext, report: bool = False)
     return {"protocol": protocol.name, "headline": headline, **results}
 
 
+THESIS_ATTN = {
+    "navigation_discovery": 0.93,
+    "navigation_unseen_discovery": 0.93,
+    "discovery_discovery": 0.93,
+    "discovery_unseen_discovery": 0.96,
+}
+"""The discovery rates ATTN reaches in the thesis (section 7.4.5, training and unseen maps),
+under the live evaluator's result keys (``tracking_sets``' labels)."""
+
 TRACKING = EvalProtocol(
     "tracking",
     "protocol_J_bar",
@@ -435,6 +447,7 @@ TRACKING = EvalProtocol(
     {"planner": _planner, "random": _random},
     report=_tracking_report,
     report_episodes=10,
+    reference=THESIS_ATTN,
 )
 CARTPOLE = EvalProtocol("cartpole", "return_mean", _cartpole)
 ATARI = EvalProtocol("atari", "return_mean", _returns)

@@ -27,9 +27,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from envs.protocols import EvaluationStopped
 from services.evaluator.best import BestCheckpoint
 from services.evaluator.core import EvalSchedule, EvaluatorCore
+from services.evaluator.frames import episode_picture
 from services.plumbing import wire
 from services.plumbing.runtime import Endpoints, ServiceShell, run_service
 from services.plumbing.stats import EvaluatorStats, ReplayStats, parse_stats
@@ -74,6 +77,11 @@ class EvaluatorService:
         self.metrics_pub = shell.own(
             declare_publisher(shell.session, shell.keys.metrics_eval, METRICS)
         )
+        self.frame_pub = shell.own(
+            declare_publisher(shell.session, shell.keys.metrics_frame, METRICS)
+        )
+        self.frames_sent = 0
+        self.frame_errors = 0
         self.best = BestCheckpoint(shell.folder.best, shell.log)
         self.schedule: EvalSchedule | None = None
         self.env_steps: int | None = None
@@ -147,6 +155,8 @@ class EvaluatorService:
                 "best_score": self.best.score,
                 "last_error": self.last_error,
                 "last_eval_cpu_s": self.eval_cpu_s,
+                "frames_sent": self.frames_sent,
+                "frame_errors": self.frame_errors,
                 **{f"last_{k}": self.last.get(k) for k in shown},
             }
         )
@@ -203,6 +213,7 @@ class EvaluatorService:
         except OSError as err:  # a full or read-only disk must not stop the evaluations
             self.shell.log.warning("best version not written: %s", err)
         self._publish(result)
+        self._publish_picture(msg.version, step)
         headline = result["headline"]
         self.shell.log.info(
             "version %d (env step %d): %s %s, return %s",
@@ -229,6 +240,26 @@ class EvaluatorService:
                 "error": self.last_error[:500],
             }
         )
+
+    def _publish_picture(self, version: int, step: int) -> None:
+        """Draw one episode of these weights and send it on `metrics/frame` (tracking runs);
+        a failure is logged and counted, never fatal to the evaluations."""
+        try:
+            picture = episode_picture(self.core)
+            if picture is None:
+                return
+            frame = wire.EvalFrame(
+                version=version,
+                env_steps=step,
+                time_ns=time.time_ns(),
+                caption=picture.caption,
+                png=np.frombuffer(picture.png, np.uint8),
+            )
+            self.frame_pub.put(wire.encode(frame, self.shell.run))
+            self.frames_sent += 1
+        except Exception as err:  # a picture is a nicety: the results went out already
+            self.frame_errors += 1
+            self.shell.log.warning("episode picture of version %d not sent: %s", version, err)
 
     def _publish(self, result: dict[str, Any]) -> None:
         stats = wire.Stats("evaluator", self.shell.service_id, time.time_ns(), result)

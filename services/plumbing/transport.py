@@ -118,6 +118,11 @@ class Keys:
         """`adfq/<run>/metrics/eval`: the evaluator's protocol results."""
         return f"{self.prefix}/metrics/eval"
 
+    @property
+    def metrics_frame(self) -> str:
+        """`adfq/<run>/metrics/frame`: the evaluator's picture of an evaluation episode."""
+        return f"{self.prefix}/metrics/frame"
+
     def alive(self, role: str, service_id: str) -> str:
         """`adfq/<run>/alive/<role>/<id>`: a service's liveliness token."""
         return f"{self.prefix}/alive/{check_name('role', role)}/{check_name('id', service_id)}"

@@ -403,9 +403,32 @@ class Stats:
     values: dict[str, Any] = rule(JSON, "a JSON object (see `JSON`)")
 
 
+@message_kind
+class EvalFrame:
+    """One picture of an evaluation's episode (key `metrics/frame`): a PNG for the dashboard."""
+
+    KIND: ClassVar[str] = "eval_frame"
+
+    version: int = rule(COUNT, "the weights version evaluated")
+    env_steps: int = rule(COUNT, "the run's env step at the evaluation")
+    time_ns: int = rule(COUNT, "wall-clock time of the evaluation, ns since the Unix epoch")
+    caption: str = rule(TEXT, "what the picture shows (set, episode, outcome)")
+    png: np.ndarray = rule(Array((np.dtype(np.uint8),)), "`[N]` uint8: the PNG file's bytes")
+
+
 Message = (
-    TransitionBatch | SampleReply | PriorityUpdate | SampleRequest | NotReady | InsertAck | Weights
-) | Stats
+    (
+        TransitionBatch
+        | SampleReply
+        | PriorityUpdate
+        | SampleRequest
+        | NotReady
+        | InsertAck
+        | Weights
+    )
+    | Stats
+    | EvalFrame
+)
 """Any message this module encodes."""
 
 M = TypeVar("M", bound=Message)

@@ -1,7 +1,9 @@
 """Watching a run: the web dashboard in a real headless Chromium, `watch --once` and `plot`.
 
-One short real launch (CartPole, 1 actor, real Zenoh on loopback) serves every test of the
-module. The browser is Debian's chromium driven by Selenium through Debian's chromedriver
+One short real launch (ATTN target tracking, small: 1 actor, 40-step episodes, a 64 x 64
+network; real Zenoh on loopback) serves every test of the module. The page groups its panels
+by question, draws the thesis's rates as reference lines and shows the evaluator's episode
+pictures. The browser is Debian's chromium driven by Selenium through Debian's chromedriver
 (installed with apt when missing; the browser test is skipped, with the reason printed, only
 when that install fails).
 """
@@ -36,6 +38,11 @@ APT = (
     "apt-get update -qq && DEBIAN_FRONTEND=noninteractive "
     "apt-get install -y -qq chromium chromium-driver"
 )
+SMALL_TRACKING = [
+    *("--set", "env.kwargs.episode_len=40", "--set", "net.hidden=[64,64]"),
+    *("--set", "evaluator.protocol_episodes=1", "--set", "learner.train_freq=2"),
+]
+"""The `attn` preset made cheap: short episodes, a small network, one episode per set."""
 SCREENSHOT_COPY = "ADFQ_DASHBOARD_SCREENSHOT"
 """Set to a path to keep a copy of the screenshot (how docs/dashboard.png was made)."""
 
@@ -71,15 +78,16 @@ class LiveRun:
 
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory):
-    """A running CartPole launch (1 actor) with its dashboard (`launch --dashboard`)."""
+    """A running tracking launch (1 actor, small) with its dashboard (`launch --dashboard`)."""
     root = tmp_path_factory.mktemp("dash")
     run_dir = root / "run"
     port = free_port()
     proc = start_launch(
         run_dir,
-        *("--actors", "1", "--preset", "cartpole", "--minutes", "3"),
+        *("--actors", "1", "--preset", "attn", "--minutes", "3"),
         *("--dashboard", "--dashboard-port", str(port)),
         *FAST,
+        *SMALL_TRACKING,
     )
 
     def stop() -> None:
@@ -166,13 +174,70 @@ def _points(driver, chart: str) -> int:
     )
 
 
+def _panel(driver, panel: str) -> dict:
+    return _js(
+        driver,
+        f"(e => e ? {{...e.dataset, group: e.closest('.group').dataset.group, "
+        f"canvas: e.querySelectorAll('canvas').length}} : null)"
+        f"(document.querySelector('[data-panel=\"{panel}\"]'))",
+    ) or {"points": "0"}
+
+
+def _check_grouped_panels_and_episode(driver) -> None:
+    """The questions' groups, the rates with their thesis lines, and the episode slider."""
+    headings = _js(driver, "[...document.querySelectorAll('.group h2')].map(h => h.textContent)")
+    for question in ("Is it learning?", "How is training going?", "Is the system healthy?"):
+        assert question in headings
+    wait_for(lambda: int(_panel(driver, "discovery")["points"]) >= 8, 90, "two evaluations")
+    rates = _panel(driver, "discovery")
+    assert rates["group"] == "learning" and rates["canvas"]
+    assert rates["references"] == "4" and rates["bands"] == "4"
+    lines = _js(
+        driver,
+        "(p => p.series.map((s, i) => [s.label, p.data[i]]).filter(([l]) => /thesis/.test(l)))"
+        "(window.adfq.panels.discovery.plot)",
+    )
+    assert sorted({label for label, _ in lines}) == ["thesis ATTN 93 %", "thesis ATTN 96 %"]
+    assert all(len(set(ys)) == 1 and ys[0] in (93, 96) for _, ys in lines)
+    legend = _js(
+        driver,
+        "[...document.querySelectorAll('[data-panel=\"discovery\"] .u-legend .u-series')]"
+        ".filter(r => r.style.display !== 'none').map(r => r.textContent)",
+    )
+    assert any("thesis ATTN 96 %" in row for row in legend), legend
+    assert not any("SD" in row for row in legend), "the bands' edges are listed in the legend"
+    for panel, group in (("loss", "training"), ("q_sigma", "training"), ("steps", "health")):
+        wait_for(lambda p=panel: int(_panel(driver, p)["points"]) > 0, 30, f"points on {panel}")
+        assert _panel(driver, panel)["group"] == group
+    assert not _js(driver, "document.getElementById('raw').open")
+    assert not _js(driver, "document.querySelectorAll('#charts canvas').length")
+
+    frames = wait_for(lambda: _js(driver, "window.adfq.frames.length") >= 2 or None, 90, "pictures")
+    assert frames
+    image = "document.getElementById('episode-img')"
+    wait_for(lambda: _js(driver, f"{image}.complete && {image}.naturalWidth") >= 200, 20, "a PNG")
+    newest = _js(driver, "window.adfq.frames.at(-1).seq")
+    assert _js(driver, f"+{image}.dataset.seq") == newest
+    _js(
+        driver,
+        "(s => { s.value = 0; s.dispatchEvent(new Event('input')); })"
+        "(document.getElementById('episode-slider'))",
+    )
+    assert _js(driver, f"+{image}.dataset.seq") == _js(driver, "window.adfq.frames[0].seq")
+    assert "episode 1" in _js(driver, "document.getElementById('episode-caption').textContent")
+    _js(driver, "document.getElementById('raw').open = true")
+    raw = "document.querySelectorAll('[data-chart=\"actor_rate\"] canvas').length"
+    wait_for(lambda: _js(driver, raw), 10, "the raw charts drawn once opened")
+    _js(driver, "document.getElementById('raw').open = false")
+
+
 def test_dashboard_shows_the_run_live_and_a_restart(live_run, chromium, tmp_path):
     run_dir, state, url = live_run.run_dir, live_run.state, live_run.url
     driver, late = _driver(chromium), None
     try:
         driver.get(url)
         wait_for(lambda: _points(driver, "actor_rate") >= 3, 60, "actor throughput points")
-        assert _js(driver, "document.querySelectorAll('[data-chart=\"actor_rate\"] canvas').length")
+        _check_grouped_panels_and_episode(driver)
         first = wait_for(
             lambda: _js(
                 driver,
@@ -289,3 +354,6 @@ def test_dashboard_and_watch_reject_bad_options(tmp_path):
         assert done.exit_code == 2 and "launch.json" in done.stderr, done.output
     done = CliRunner().invoke(app, ["dashboard", "--connect", "tcp/127.0.0.1:1", "--run", "a/b"])
     assert done.exit_code == 2 and "--run" in done.stderr
+    two = ["--run-dir", str(tmp_path), "--run-dir", str(tmp_path)]
+    done = CliRunner().invoke(app, ["dashboard", *two, "--run", "attn"])
+    assert done.exit_code == 2 and "one --run-dir" in done.stderr, done.output

@@ -23,6 +23,7 @@ from tensordict import TensorDict
 
 from services.plumbing import wire
 from services.plumbing.wire import (
+    EvalFrame,
     InsertAck,
     NotReady,
     PriorityUpdate,
@@ -122,7 +123,16 @@ def all_messages() -> list[wire.Message]:
                 "last_eval": None,
             },
         ),
+        frame(),
     ]
+
+
+def frame(png: np.ndarray | None = None) -> EvalFrame:
+    """An evaluation picture; its bytes are a PNG's signature and a little more."""
+    data = np.frombuffer(b"\x89PNG\r\n\x1a\n" + bytes(range(40)), np.uint8) if png is None else png
+    return EvalFrame(
+        version=3, env_steps=2000, time_ns=1_700_000_000_000_000_000, caption="nav", png=data
+    )
 
 
 def assert_same(a: wire.Message, b: wire.Message) -> None:
@@ -402,6 +412,19 @@ def test_batches_decode_straight_to_tensordicts_in_the_loss_layout() -> None:
     got = wire.decode(wire.encode(reply, RUN), SampleReply, RUN).data
     assert set(got.flatten_keys(".").keys()) == set(wire.SAMPLE_COLUMNS)
     assert torch.equal(got["index"], reply.data["index"])
+
+
+def test_an_eval_frame_is_bytes_of_uint8_and_never_empty() -> None:
+    meta = {"version": "1", "env_steps": "5", "time_ns": "9", "caption": "c"}
+    floats = craft("eval_frame", {"png": np.zeros(4, np.float32)}, **meta)
+    expect(Problem.DTYPE, floats, EvalFrame)
+    assert wire.decode(craft("eval_frame", {"png": np.ones(4, np.uint8)}, **meta), EvalFrame, RUN)
+    with pytest.raises(WireError) as info:
+        wire.encode(frame(np.zeros(0, np.uint8)), RUN)
+    assert info.value.kind is Problem.SHAPE
+    with pytest.raises(WireError) as info:
+        wire.encode(frame(np.zeros((2, 2), np.uint8)), RUN)
+    assert info.value.kind is Problem.SHAPE
 
 
 def test_insert_ack_rejects_a_sequence_below_minus_one():
