@@ -237,3 +237,46 @@ def test_kill_9_of_a_memmap_replay_loses_nothing_it_acknowledged(tmp_path):
     assert torch.equal(rows["action"], ids.long() % 2)
     assert (final["inserted"], final["gaps"]) == (340, 0)
     assert replay.stats()["actors"]["0"]["last_seq"] == 33
+
+
+def _cartpole_messages(sizes: list[int]) -> list[TensorDict]:
+    """Real CartPole messages of 2 envs: ``sizes[i]`` env steps each, rows in step order (what
+    ``ActorCore.take`` sends), with episode ends inside them."""
+    cfg = load_config(None, ["name=compact", "env.num_envs=2"], base="cartpole")
+    actor = ActorCore(cfg, 0, incarnation=0)
+    try:
+        return [torch.cat([actor.step_envs() for _ in range(n)]) for n in sizes]
+    finally:
+        actor.close()
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_compact_next_obs_samples_and_snapshots_are_those_of_the_full_layout(
+    tmp_path, prioritized
+):
+    """With ``compact_next_obs`` the stored bytes shrink, and yet every sample, through ring wraps,
+    episode ends and a message longer than the capacity, and the snapshot equal the full
+    layout's bit for bit; the snapshot restores into a replay that does not compact."""
+    cfg = dict(capacity=37, min_size=1, prioritized=prioritized)
+    full = ReplayCore(ReplayConfig(**cfg), seed=3)
+    compact = ReplayCore(ReplayConfig(**cfg, compact_next_obs=True), seed=3)
+    messages = _cartpole_messages([5, 7, 1, 30, 4, 6, 9, 3, 8, 5] * 3)
+    ends = sum(int((m["next", "done"]).sum()) for m in messages)
+    assert ends >= 3, "the stream must hold episode ends"
+    for i, message in enumerate(messages):
+        for replay in (full, compact):
+            replay.add(message)
+        a, ia = full.sample(16)
+        b, ib = compact.sample(16)
+        assert torch.equal(ia, ib)
+        _assert_same_bits(a, b)
+        if prioritized and i % 3 == 0:
+            for replay, index in ((full, ia), (compact, ib)):
+                replay.update_priorities(index, torch.linspace(0.2, 2.0, 16))
+    stored = _rows(compact)
+    assert ("next", "observation") not in stored.keys(True, True)
+    ReplayCore.write_snapshot(compact.snapshot_state(), tmp_path / "compact.safetensors")
+    ReplayCore.write_snapshot(full.snapshot_state(), tmp_path / "full.safetensors")
+    restored = ReplayCore(ReplayConfig(**cfg), seed=3)
+    restored.restore(tmp_path / "compact.safetensors")
+    _assert_same_bits(_rows(restored), _rows(full))
