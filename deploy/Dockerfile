@@ -5,7 +5,9 @@ COPY pyproject.toml README.md ./
 COPY adfq ./adfq
 COPY services ./services
 COPY envs ./envs
-RUN python -m venv /opt/venv && /opt/venv/bin/pip install --no-cache-dir .
+# EXTRAS='[ray]' adds Ray, for deploy/kuberay/ (launch --backend ray).
+ARG EXTRAS=""
+RUN python -m venv /opt/venv && /opt/venv/bin/pip install --no-cache-dir ".${EXTRAS}"
 ENV PATH=/opt/venv/bin:$PATH OMP_NUM_THREADS=1
 ENTRYPOINT []
 CMD ["adfq-train", "--help"]

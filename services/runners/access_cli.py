@@ -136,11 +136,12 @@ def monitor_security(secrets: Path | None, run_dir: Path | None):
         raise typer.Exit(2) from err
 
 
-def make_run_secrets(run_dir: Path, num_actors: int) -> Path:
-    """`launch --secure`: a CA, certificates and passwords in `<run>/secrets` (0700)."""
+def make_run_secrets(run_dir: Path, num_actors: int, router_hosts: tuple[str, ...] = ()) -> Path:
+    """`launch --secure`: a CA, certificates and passwords in `<run>/secrets` (0700); the
+    router's certificate also names `router_hosts` (its address for services on other nodes)."""
     from services.plumbing.rundir import RunDir
 
     folder = RunDir(run_dir).ensure_secrets()
     if not (folder / CA_CERT).exists():
-        make_secrets(folder, default_identities(num_actors))
+        make_secrets(folder, default_identities(num_actors), router_hosts=router_hosts)
     return folder

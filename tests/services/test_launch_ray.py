@@ -1,0 +1,120 @@
+"""`adfq-train launch --backend ray` on a simulated two-node Ray cluster (real Ray, real Zenoh).
+
+The head offers `adfq_storage` (the run folder's node), the second node two `adfq_actor` slots,
+so placement is visible: actors on the second node, replay, learner and evaluator on the head.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+
+import pytest
+
+pytest.importorskip("ray")
+
+from ray.cluster_utils import Cluster  # noqa: E402
+
+from services.watchers.status import collect_status  # noqa: E402
+
+from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+STORAGE_ROLES = ("replay/0", "learner/0", "evaluator/0")
+LIGHT = ["--set", "learner.train_freq=4", "--set", "evaluator.every_steps=500"]
+"""Fewer updates and evaluations per step than FAST: the run is about placement and faults."""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A head with `adfq_storage` and a worker node with 2 `adfq_actor` slots; their node ids."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    head = {"num_cpus": 1, "resources": {"adfq_storage": 1}, "include_dashboard": False}
+    made = Cluster(initialize_head=True, head_node_args=head)
+    try:
+        worker = made.add_node(num_cpus=1, resources={"adfq_actor": 2})
+        made.wait_for_nodes()
+        yield made.address, made.head_node.node_id, worker.node_id
+    finally:
+        made.shutdown()
+
+
+def _ray_args(address: str, actors: int, *extra: str) -> list[str]:
+    return [
+        "--backend",
+        "ray",
+        "--address",
+        address,
+        "--actors",
+        str(actors),
+        "--preset",
+        "cartpole",
+        "--env",
+        "adfq/StochasticCartPole-v0",
+        *FAST,
+        *LIGHT,
+        *extra,
+    ]
+
+
+def test_a_ray_launch_places_the_services_and_runs_to_its_budget(tmp_path, cluster):
+    address, head, worker = cluster
+    run_dir, budget = tmp_path / "run", 1500
+    done = subprocess.run(
+        cli("launch", "--run-dir", str(run_dir), *_ray_args(address, 2, "--steps", str(budget))),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "step budget reached" in done.stderr
+    placed = {name: s["node"] for name, s in launch_state(run_dir)["services"].items()}
+    assert placed["actor/0"] == placed["actor/1"] == worker
+    assert all(placed[name] == head for name in STORAGE_ROLES), placed
+    replay = stats_records(run_dir, "replay")[-1]
+    assert budget <= replay["inserted"] < budget + 50
+    assert replay["gaps"] == 0 and replay["rejected"] == 0 and replay["dropped_over_window"] == 0
+    assert stats_records(run_dir, "learner")[-1]["version"] >= 1
+
+
+def test_a_killed_actor_under_ray_is_restarted_on_its_node_and_counted(tmp_path, cluster):
+    address, _, worker = cluster
+    run_dir = tmp_path / "run"
+    run_dir.parent.mkdir(exist_ok=True)
+    proc = start_launch(run_dir, *_ray_args(address, 1, "--minutes", "4"))
+    try:
+        state = wait_for(lambda: launch_state(run_dir), 90, "launch.json")
+
+        def replay_stats():
+            return collect_status([state["endpoint"]], state["run"], 1.0)[1].get("replay/0")
+
+        wait_for(lambda: "0" in (replay_stats() or {}).get("actors", {}), 120, "actor 0's inserts")
+        killed = state["services"]["actor/0"]["pid"]
+        os.kill(killed, signal.SIGKILL)
+        replay = wait_for(
+            lambda: (s := replay_stats()) and s["actors"]["0"]["restarts"] >= 1 and s,
+            90,
+            "replay to see the killed actor's new incarnation",
+        )
+        assert replay["gaps"] == 0
+        state = launch_state(run_dir)["services"]["actor/0"]
+        assert state["restarts"] >= 1 and state["pid"] != killed and state["node"] == worker
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=120) == 0
+    log = (run_dir.parent / f"{run_dir.name}-launch.log").read_text()
+    assert "actor/0 exited with -9; restart in 1 s" in log
+
+
+def test_a_cluster_without_enough_actor_slots_is_refused(tmp_path, cluster):
+    """Checked before any service starts, in one line that names what is missing."""
+    from adfq.config import load_config
+    from services.runners.ray_backend import RaySpawner, RayUnavailable
+
+    cfg = load_config(None, [], base="cartpole")
+    with pytest.raises(
+        RayUnavailable, match="3 actors need 3 adfq_actor slots; the cluster offers 2"
+    ):
+        RaySpawner(cfg, tmp_path, 3, cluster[0])
