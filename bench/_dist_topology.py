@@ -3,9 +3,9 @@
 `start_service` runs a service exactly as a user does (`python -m services.cli <role> --run-dir
 D --connect <router>`, the launcher's `service_argv`), `stop_services` ends them with SIGTERM and
 waits (so learner checkpoints and replay snapshots are written as in a real shutdown).
-`StatsWatcher` keeps every stats message of a run (`stats/<role>/<id>`) with its wall-clock
-stamp, so a counter's rate over a measurement window comes from the services' own counters
-(`env_steps`, `inserted`, `step`).
+`StatsWatcher` keeps every stats message of a run (`stats/<role>/<id>`, decoded and kept by the
+run model of `services.watchers`) with its wall-clock stamp, so a counter's rate over a
+measurement window comes from the services' own counters (`env_steps`, `inserted`, `step`).
 `measure_window` samples the CPU time of each process (`/proc/<pid>/stat`, user + system, all
 threads) and of the whole machine (`/proc/stat`) at both ends of a window, which is how the
 benchmark says which process limits throughput. Thesis ch. 5 (the distributed deep ADFQ
@@ -27,13 +27,15 @@ from typing import IO, Any
 import zenoh
 
 from adfq.config import RunConfig, dump_toml
-from services.plumbing import wire
-from services.plumbing.transport import Keys, subscribe
 from services.runners.launch import service_argv
+from services.watchers.model import RunModel
+from services.watchers.sources import StatsStream
 
 REPO = Path(__file__).resolve().parents[1]
 """The repository root: services run from here."""
 _TICK = os.sysconf("SC_CLK_TCK")
+HISTORY = 100_000
+"""Stats messages kept per service: hours of a benchmark at one message a second."""
 
 
 def cpu_seconds(pid: int) -> float:
@@ -128,7 +130,8 @@ def check_running(services: list[Service]) -> None:
 
 
 class StatsWatcher:
-    """Collects every stats message of run `run` in a background thread.
+    """Collects every stats message of run `run` in a background thread, into a run model
+    that keeps each service's history (`services.watchers.model`).
 
     Args:
         session: an open Zenoh session (the benchmark's router).
@@ -137,32 +140,32 @@ class StatsWatcher:
 
     def __init__(self, session: zenoh.Session, run: str) -> None:
         self.run = run
-        self.series: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        self.model = RunModel(run, window=1, history=HISTORY)
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._inbox = subscribe(session, Keys(run).stats_all, capacity=4096)
+        self._stream = StatsStream(session, run, evals=False, alive=False)
         self._thread = threading.Thread(target=self._loop, name="stats-watcher", daemon=True)
         self._thread.start()
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            sample = self._inbox.recv(timeout=0.1)
-            if sample is None:
-                continue
-            try:
-                msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.run)
-            except wire.WireError:
-                continue
+            arrived = self._stream.drain()
             with self._lock:
-                self.series.setdefault(f"{msg.role}/{msg.service_id}", []).append(
-                    (msg.time_ns, msg.values)
-                )
+                for _, record in arrived:
+                    self.model.take(record)
+            if not arrived:
+                self._stop.wait(0.05)
+
+    def _history(self, name: str) -> list[tuple[int, dict[str, Any]]]:
+        with self._lock:
+            service = self.model.services.get(name)
+            return list(service.history) if service is not None else []
 
     def latest(self, name: str) -> dict[str, Any]:
         """The newest stats values of service `name` ({} before the first message)."""
         with self._lock:
-            points = self.series.get(name)
-            return dict(points[-1][1]) if points else {}
+            service = self.model.services.get(name)
+            return dict(service.values) if service is not None else {}
 
     def wait_until(
         self, name: str, key: str, above: float, services: list[Service], timeout: float
@@ -186,26 +189,22 @@ class StatsWatcher:
         Returns:
             The rate, or None with fewer than two stats messages in the window.
         """
-        with self._lock:
-            points = [(t, v[key]) for t, v in self.series.get(name, []) if t0_ns <= t <= t1_ns]
+        points = [(t, v[key]) for t, v in self._history(name) if t0_ns <= t <= t1_ns]
         if len(points) < 2 or points[-1][0] == points[0][0]:
             return None
         return (float(points[-1][1]) - float(points[0][1])) * 1e9 / (points[-1][0] - points[0][0])
 
     def values(self, name: str, key: str, t0_ns: int, t1_ns: int) -> list[Any]:
         """Every value of `key` of `name` stamped in [t0, t1] (messages without it skipped)."""
-        with self._lock:
-            return [
-                v[key]
-                for t, v in self.series.get(name, [])
-                if t0_ns <= t <= t1_ns and v.get(key) is not None
-            ]
+        return [
+            v[key] for t, v in self._history(name) if t0_ns <= t <= t1_ns and v.get(key) is not None
+        ]
 
     def close(self) -> None:
         """Stop the thread and undeclare the subscriber."""
         self._stop.set()
         self._thread.join()
-        self._inbox.close()
+        self._stream.close()
 
 
 @dataclass

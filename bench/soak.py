@@ -35,11 +35,12 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from services.plumbing import wire
-from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.rundir import RunDir
-from services.plumbing.stats import ActorStats, LearnerStats, ReplayStats, parse_stats
-from services.plumbing.transport import Keys, open_session, subscribe
+from services.plumbing.stats import ActorStats, LearnerStats, ReplayStats
+from services.plumbing.transport import open_session
+from services.watchers.decode import read_recordings
+from services.watchers.model import RunModel
+from services.watchers.sources import StatsStream
 
 console = Console()
 EXTRA_RSS_MB = 40.0
@@ -58,17 +59,11 @@ def rss_mb(pid: int) -> float | None:
 
 def final_stats(run_dir: Path, role: str) -> dict[str, Any]:
     """Each service of `role`'s last recorded stats, by 'role/id', as its stats model."""
-    last: dict[str, tuple[int, dict]] = {}
-    for path in recording_files(RunDir(run_dir).recordings):
-        if not path.name.startswith(f"{role}-"):
-            continue
-        for topic, time_ns, values in read_messages(path):
-            if topic.startswith(f"/stats/{role}/"):
-                name = topic.removeprefix("/stats/")
-                if name not in last or time_ns >= last[name][0]:
-                    last[name] = (time_ns, values)
-    parsed = {name: parse_stats(role, values) for name, (_, values) in last.items()}
-    return {name: stats for name, stats in parsed.items() if stats is not None}
+    model = RunModel(run_dir.name, window=1)
+    for record in read_recordings(run_dir):
+        if record.kind == "stats" and record.role == role:
+            model.take(record)
+    return {name: s.model for name, s in model.services.items() if s.model is not None}
 
 
 def uncounted_loss(actors: dict[str, ActorStats], replay: ReplayStats) -> dict[str, int]:
@@ -129,27 +124,21 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _watch(proc, run_dir: Path, state: dict, interval: float, started: float) -> list[dict]:
-    keys = Keys(state["run"])
-    latest: dict[str, Any] = {}
+    model = RunModel(state["run"], window=1)
     rows: list[dict] = []
     with open_session("peer", [], [state["endpoint"]]) as session:
-        inbox = subscribe(session, keys.stats_all, capacity=4096)
+        stream = StatsStream(session, state["run"], evals=False, alive=False)
         next_sample = time.monotonic()
         while proc.poll() is None:
-            for sample in inbox.drain(limit=1000):
-                try:
-                    msg = wire.decode(sample.payload.to_bytes(), wire.Stats, state["run"])
-                except wire.WireError:
-                    continue
-                stats = parse_stats(msg.role, msg.values)
-                if stats is not None:
-                    latest[f"{msg.role}/{msg.service_id}"] = stats
+            for _, record in stream.drain(limit=1000):
+                model.take(record)
             if time.monotonic() >= next_sample:
                 next_sample += interval
+                latest = {name: sv.model for name, sv in model.services.items()}
                 rows.append(_sample(run_dir, latest, time.monotonic() - started))
                 _progress(rows[-1])
             time.sleep(0.2)
-        inbox.close()
+        stream.close()
     return rows
 
 

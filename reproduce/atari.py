@@ -57,9 +57,9 @@ def _config(game: str, algo: str, seed: int, steps: int, quick: bool, device: st
 
 
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
-    game, algo, seed, steps, quick, device = job
+    game, algo, seed, steps, quick, device, out = job
     cfg = _config(game, algo, seed, steps, quick, device)
-    record, history = inline_run(cfg, {"game": game, "algo": algo, "seed": seed}, progress)
+    record, history = inline_run(cfg, {"game": game, "algo": algo, "seed": seed}, progress, out)
     return {**record, "updates": history.updates, "evals": history.evals}
 
 
@@ -151,7 +151,10 @@ def run(
         for algo in algos:
             for seed in range(seeds):
                 runs.append(
-                    _one((game, algo, seed, steps, quick, device), bar if progress else False)
+                    _one(
+                        (game, algo, seed, steps, quick, device, str(out)),
+                        bar if progress else False,
+                    )
                 )
                 bar.advance(task)
     (out / "results.json").write_text(json.dumps(runs, indent=1))

@@ -64,9 +64,9 @@ def _config(env: str, algo: str, seed: int, steps: int, quick: bool, eval_every:
 
 
 def _one(job: tuple, progress: Any = False) -> dict[str, Any]:
-    env, algo, seed, steps, quick, eval_every = job
+    env, algo, seed, steps, quick, eval_every, out = job
     cfg = _config(env, algo, seed, steps, quick, eval_every)
-    record, history = inline_run(cfg, {"env": env, "algo": algo, "seed": seed}, progress)
+    record, history = inline_run(cfg, {"env": env, "algo": algo, "seed": seed}, progress, out)
     return {**record, "evals": [{k: v for k, v in e.items()} for e in history.evals]}
 
 
@@ -263,7 +263,12 @@ def run(
             (out / f"config-{env}-{algo}.toml").write_text(
                 dump_toml(_config(env, algo, 0, steps, quick, eval_every))
             )
-    jobs = [(e, a, s, steps, quick, eval_every) for e in envs for a in algos for s in range(seeds)]
+    jobs = [
+        (e, a, s, steps, quick, eval_every, str(out))
+        for e in envs
+        for a in algos
+        for s in range(seeds)
+    ]
     runs = run_jobs(_one, jobs, workers, "reproduce cartpole (runs)", progress)
     (out / "results.json").write_text(json.dumps(runs, indent=1))
     _plots(runs, out, envs, algos)

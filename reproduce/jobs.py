@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 
 import typer
 
-__all__ = ["run_jobs", "inline_run", "run_folder", "report_run"]
+__all__ = ["run_jobs", "inline_run", "run_folder", "report_run", "tensorboard_dir"]
 
 Job = TypeVar("Job")
 
@@ -67,9 +67,12 @@ def run_jobs(
 
 
 def inline_run(
-    cfg: Any, labels: dict[str, Any], progress: Any = False
+    cfg: Any, labels: dict[str, Any], progress: Any = False, out: str | Path | None = None
 ) -> tuple[dict[str, Any], Any]:
     """Train ``cfg`` with the inline trainer on one torch thread.
+
+    ``out`` set (the reproduction's folder): the run's TensorBoard event files go to
+    ``out/tensorboard/<run name>/seed<seed>``, one TensorBoard run per trained network.
 
     Returns:
         (``labels`` with the run's ``wall_s`` added, the trainer's history).
@@ -80,8 +83,15 @@ def inline_run(
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    history = train(cfg, progress=progress)
+    history = train(cfg, progress=progress, tensorboard_dir=tensorboard_dir(out, cfg))
     return {**labels, "wall_s": time.perf_counter() - t0}, history
+
+
+def tensorboard_dir(out: str | Path | None, cfg: Any) -> Path | None:
+    """Where one training run of a reproduction writes its TensorBoard event files."""
+    if out is None:
+        return None
+    return Path(out) / "tensorboard" / cfg.name / f"seed{cfg.seed}"
 
 
 def run_folder(run_dir: str | Path | None, name: str) -> Path:

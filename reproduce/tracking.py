@@ -39,12 +39,24 @@ __all__ = ["chapter6_config", "chapter7_config", "command", "run"]
 EVAL_EPS = 0.05
 """Epsilon of the evaluation policy (the author's ``test_eps``), chapters 6 and 7."""
 
-THESIS_CH7 = {
-    "navigation/train": "ATTN 93 % discovery, 0.4 collision attempts; ARVI 40 %",
-    "discovery/train": "ATTN 93 %, no collision attempts; ARVI 0 %",
-    "navigation/unseen": "ATTN 93 %, 0.4 collision attempts; ARVI 60 %",
-    "discovery/unseen": "ATTN 96 %, 0.0 collision attempts; ARVI 0 %",
-}
+
+def thesis_ch7() -> dict[str, str]:
+    """What the thesis reports per chapter-7 set; the ATTN rates come from
+    ``envs.protocols.THESIS_ATTN`` (imported here, so the CLI starts without it)."""
+    from envs.protocols import THESIS_ATTN
+
+    def attn(key: str) -> str:
+        return f"ATTN {round(100 * THESIS_ATTN[key])} %"
+
+    return {
+        "navigation/train": f"{attn('navigation_discovery')} discovery, "
+        "0.4 collision attempts; ARVI 40 %",
+        "discovery/train": f"{attn('discovery_discovery')}, no collision attempts; ARVI 0 %",
+        "navigation/unseen": f"{attn('navigation_unseen_discovery')}, "
+        "0.4 collision attempts; ARVI 60 %",
+        "discovery/unseen": f"{attn('discovery_unseen_discovery')}, "
+        "0.0 collision attempts; ARVI 0 %",
+    }
 
 
 def chapter7_config(
@@ -132,7 +144,7 @@ def _train(cfg: Any, out: Path, progress: bool) -> tuple[dict[str, Any], dict[st
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    history = train(cfg, progress=progress)
+    history = train(cfg, progress=progress, tensorboard_dir=out / cfg.name / "tensorboard")
     folder = out / cfg.name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.toml").write_text(dump_toml(cfg))
@@ -313,7 +325,7 @@ def _run_ch7(
         "## Thesis (Fig 7.8 and section 7.4.4-7.4.5) for comparison",
         "",
     ]
-    lines += [f"- {k}: {v}" for k, v in THESIS_CH7.items()]
+    lines += [f"- {k}: {v}" for k, v in thesis_ch7().items()]
     lines += [
         "",
         "What separates these settings from the thesis (every suspect screened, the planner-clone",

@@ -189,8 +189,17 @@ def launch(
     dashboard_port: Annotated[
         int, typer.Option("--dashboard-port", min=1, max=65535, help="its port")
     ] = 8050,
+    backend: Annotated[
+        str,
+        typer.Option(
+            "--backend", help="where the services run: local (this machine) or ray (a cluster)"
+        ),
+    ] = "local",
+    address: Annotated[
+        str, typer.Option("--address", help="--backend ray: the cluster, auto or HOST:PORT")
+    ] = "auto",
 ) -> None:
-    """Run replay, learner, evaluator and N actors on this machine over Zenoh."""
+    """Run replay, learner, evaluator and N actors over Zenoh: here, or placed by Ray."""
     import time
 
     from services.plumbing.rundir import RunDir
@@ -211,14 +220,20 @@ def launch(
             raise typer.Exit(2)
         if secure and secrets is None:
             from services.runners.access_cli import make_run_secrets
+            from services.runners.spawn import router_hosts
 
-            folder = make_run_secrets(run_dir, cfg.actor.num_actors)
+            folder = make_run_secrets(run_dir, cfg.actor.num_actors, router_hosts(backend))
             cfg = _load(config, [*overrides, *secrets_overrides(folder)], preset=preset)
     from services.runners.access_cli import credential_problems
     from services.runners.launch import launch as run_launch
     from services.runners.preflight import problems
+    from services.runners.spawn import BACKENDS
 
-    found = problems(cfg, run_dir) + credential_problems(cfg)
+    if backend not in BACKENDS:
+        typer.echo(f"--backend: must be one of {', '.join(BACKENDS)} (got {backend})", err=True)
+        raise typer.Exit(2)
+    # Under Ray the learner's GPU is on some node; the backend checks the cluster offers one.
+    found = problems(cfg, run_dir, check_device=backend == "local") + credential_problems(cfg)
     if found:
         for line in found:
             typer.echo(f"launch: {line}", err=True)
@@ -235,6 +250,8 @@ def launch(
             minutes=minutes,
             resume=resume,
             dashboard_port=dashboard_port if dashboard else None,
+            backend=backend,
+            address=address,
         )
     )
 
@@ -385,6 +402,26 @@ def record_inspect(path: Annotated[Path, typer.Argument(help="an MCAP file")]) -
     from services.plumbing.recording import inspect_command
 
     inspect_command(path)
+
+
+@record_app.command("export-tensorboard")
+def record_export_tensorboard(
+    run_dir: Annotated[Path, typer.Argument(help="a run folder with recordings/")],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="log folder (default RUN_DIR/tensorboard)")
+    ] = None,
+) -> None:
+    """Write a run's TensorBoard event files from its MCAP recordings (runs made before
+    launch wrote them)."""
+    from services.watchers.tensorboard import ExportError, export_run
+
+    try:
+        folder, taken, tags = export_run(run_dir, out)
+    except ExportError as err:
+        typer.echo(f"export-tensorboard: {err}", err=True)
+        raise typer.Exit(2) from err
+    typer.echo(f"wrote {folder}: {taken} messages as {len(tags)} series")
+    typer.echo(f"view with: tensorboard --logdir {folder}")
 
 
 @app.command("render-episode")

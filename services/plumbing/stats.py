@@ -1,10 +1,11 @@
 """The stats each service publishes on `stats/<role>/<id>`, as typed models (one per role).
 
 The publisher builds its role's model and sends `publish_values(model)` (a plain JSON object
-in `wire.Stats`, so MCAP recordings and the dashboard read it as before); every reader (the
-launcher's table and status line, `status`, the monitor, bench/soak.py) parses it back with
-`parse_stats`. Fields a service may not have yet are optional; unknown fields are kept
-(`extra="allow"`), so a newer publisher does not break an older reader.
+in `wire.Stats`, so MCAP recordings and the dashboard read it as before); readers get it back
+through `services.watchers.decode`, which parses it with `parse_stats` (the launcher's table,
+`status`, `watch`, the dashboard and the benchmarks all read that one decoding; the console's
+table cells are `services.watchers.console`). Fields a service may not have yet are optional;
+unknown fields are kept (`extra="allow"`), so a newer publisher does not break an older reader.
 """
 
 from __future__ import annotations
@@ -21,20 +22,10 @@ __all__ = [
     "RouterStats",
     "ServiceStats",
     "STATS_MODELS",
-    "fmt",
     "model_for",
     "parse_stats",
     "publish_values",
 ]
-
-
-def fmt(value: Any, digits: int = 3) -> str:
-    """A stats value for a table cell: "-" for missing, `digits` significant digits for floats."""
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.{digits}g}"
-    return str(value)
 
 
 class ServiceStats(BaseModel):
@@ -45,13 +36,6 @@ class ServiceStats(BaseModel):
     uptime_s: float | None = None
     rejected: int = 0
     rejected_by_kind: dict[str, int] = Field(default_factory=dict)
-
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        """(throughput, details): the two cells of this service's row in a status table.
-
-        `learner_version` (the learner's latest) lets an actor say how far behind it is.
-        """
-        return "", f"uptime {fmt(self.uptime_s)} s  rejected {self.rejected}"
 
 
 class ActorStats(ServiceStats):
@@ -75,19 +59,6 @@ class ActorStats(ServiceStats):
     acked_seq: int | None = None
     resent_batches: int = 0
     waited_s: float | None = None
-
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        behind = (
-            learner_version - self.version
-            if learner_version is not None and self.version is not None
-            else None
-        )
-        return (
-            f"{fmt(self.steps_per_s)} steps/s",
-            f"version {fmt(self.version)} ({fmt(behind)} behind)  "
-            f"return(100) {fmt(self.return_mean_100)}  in flight "
-            f"{fmt(self.in_flight)}  waited {fmt(self.waited_s)} s",
-        )
 
 
 class ReplayStats(ServiceStats):
@@ -115,13 +86,6 @@ class ReplayStats(ServiceStats):
     log_bytes: int = 0
     snapshot_stall_ms: float | None = None
 
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        return (
-            f"+{fmt(self.insert_per_s)}/s  -{fmt(self.sample_per_s)}/s",
-            f"size {self.size}  held {self.pending_batches}  gaps {self.gaps}  "
-            f"rejected {self.rejected}",
-        )
-
 
 class LearnerStats(ServiceStats):
     """The learner: updates, weights version, policy lag, feed; loss metrics as published."""
@@ -140,13 +104,6 @@ class LearnerStats(ServiceStats):
     not_ready: int = 0
     not_ready_reason: str | None = None
     idle_s: float | None = None
-
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        return (
-            f"{fmt(self.updates_per_s)} updates/s",
-            f"step {self.step}  version {self.version}  loss {fmt(self.loss)}  "
-            f"lag {fmt(self.policy_lag)}",
-        )
 
 
 class EvaluatorStats(ServiceStats):
@@ -174,9 +131,6 @@ class EvaluatorStats(ServiceStats):
     last_q_mean: float | None = None
     last_headline: str | None = None
 
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        return f"{self.evaluations} evals", f"last return {fmt(self.last_return_mean)}"
-
 
 class RouterStats(ServiceStats):
     """The run's router: whether it is secured, and what access control refused."""
@@ -186,13 +140,6 @@ class RouterStats(ServiceStats):
     denied_by: dict[str, Any] = Field(default_factory=dict)
     refused_connections: int = 0
     refused_connections_by: dict[str, int] = Field(default_factory=dict)
-
-    def row(self, learner_version: int | None = None) -> tuple[str, str]:
-        secured = "secured" if self.secured else "open"
-        return (
-            secured,
-            f"refused {self.denied} messages, {self.refused_connections} connections",
-        )
 
 
 STATS_MODELS: dict[str, type[ServiceStats]] = {

@@ -20,17 +20,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import torch
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+from tensordict import TensorDict
 
 from adfq.config import RunConfig, derive_seed
 from services.actor.core import ActorCore, make_env_factory
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.learner.core import LearnerCore
 from services.replay.core import ReplayCore
+from services.runners.inline_board import InlineBoard
 
 __all__ = ["History", "train"]
 
@@ -105,6 +108,8 @@ def train(
     progress: bool | Progress = True,
     eval_callback: Callable[[dict[str, Any]], None] | None = None,
     env_factory: Callable[[], gym.Env] | None = None,
+    prefill: TensorDict | None = None,
+    tensorboard_dir: Path | None = None,
 ) -> History:
     """Train one run in this process.
 
@@ -115,6 +120,11 @@ def train(
             field in its columns or none that reads it).
         eval_callback: called with every evaluation result as it is made.
         env_factory: builds an env (default: from ``cfg.env``).
+        prefill: transitions put into the replay before the first step (demonstrations,
+            e.g. ``bench/ch7_demos.py``); they count toward neither env steps nor warm-up.
+        tensorboard_dir: write TensorBoard event files here (the run folder's
+            ``tensorboard/``): the learner's, replay's and actor's stats every 100 updates
+            and at the end, and every evaluation (``services.runners.inline_board``).
 
     Returns:
         The run's History.
@@ -124,12 +134,16 @@ def train(
     learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
     replay = ReplayCore(cfg.replay_schedule(), seed=derive_seed(cfg.seed, "replay"))
     evaluator = EvaluatorCore(cfg, factory)
+    if prefill is not None:
+        replay.add(prefill)
     actor.set_weights(learner.state_dict(), learner.version)
     publish = _WeightsLink(actor, learner)
     history = History()
     lc = cfg.learner
     schedule = EvalSchedule(cfg.evaluator.every_steps)
     iteration = 0
+    board = InlineBoard(cfg.name, tensorboard_dir) if tensorboard_dir is not None else None
+    metrics: dict[str, Any] = {}
 
     bar, own_bar = _progress(progress)
     task = None
@@ -161,10 +175,14 @@ def train(
                     publish()
                 if learner.step % _TRAIN_LOG_EVERY == 0:
                     history.train.append({**metrics, "env_step": actor.env_steps})
+                    if board is not None:
+                        board.publish(actor, replay, learner, metrics)
             if schedule.due(actor.env_steps):
                 result = evaluator.evaluate(learner.state_dict(), learner.version, actor.env_steps)
                 history.evals.append(result)
                 schedule.taken(actor.env_steps)
+                if board is not None:
+                    board.evaluation(result)
                 if eval_callback is not None:
                     eval_callback(result)
                 if bar is not None and task is not None:
@@ -172,6 +190,10 @@ def train(
             if bar is not None and task is not None and iteration % 500 == 0:
                 bar.update(task, completed=actor.env_steps)
     finally:
+        actor.close()
+        if board is not None:
+            board.publish(actor, replay, learner, metrics)
+            board.close()
         if bar is not None and task is not None:
             if own_bar:
                 bar.stop()

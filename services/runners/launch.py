@@ -5,10 +5,13 @@ The launcher writes the resolved config into the run folder, opens an embedded Z
 router on a loopback port (explicit endpoint, multicast scouting off) that every service
 joins as a peer (peers then link to each other directly, the router is only the meeting
 point that outlives any service), and starts replay, learner, evaluator and N actors as
-subprocesses of `adfq-train <role>` (which get SIGHUP if the launcher dies). It restarts
+`adfq-train <role>` processes (which get SIGHUP if the launcher dies): subprocesses of this
+machine, or with `--backend ray` on the nodes a Ray cluster picks (`services.runners.spawn`
+is the seam, `services.runners.ray_backend` the Ray side). It restarts
 any crashed service with exponential backoff (replay restores its snapshot, the learner its
 checkpoint) and gives up with exit 1 on a service that keeps failing before it is ready,
-shows a live status table from the services' stats, ends the run when the `--steps` /
+shows a live status table from the services' stats (one run model, `services.watchers`,
+which also writes the run's TensorBoard event files), ends the run when the `--steps` /
 `--minutes` budget is spent (after the learner made the updates the schedule owes), and on
 SIGINT/SIGTERM stops the services in order (actors and evaluator, then the learner, which
 checkpoints, then replay, which snapshots) and exits 0.
@@ -27,25 +30,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
 from adfq.config import RunConfig
-from services.plumbing import access, wire
+from services.plumbing import access
 from services.plumbing.rundir import ConfigMismatch, RunDir
 from services.plumbing.runlock import GENERATION_ENV, RunFolderBusy, RunLock
-from services.plumbing.stats import (
-    ActorStats,
-    LearnerStats,
-    ReplayStats,
-    RouterStats,
-    fmt,
-    model_for,
-    parse_stats,
-)
-from services.plumbing.transport import Keys, local_endpoint, subscribe, watch_alive
+from services.plumbing.transport import Keys, endpoint, free_port
 from services.runners.router import Router
+from services.runners.spawn import (
+    LOOPBACK,
+    BackendUnavailable,
+    LocalSpawner,
+    ServiceProcess,
+    Spawner,
+    last_line,
+    make_spawner,
+)
+from services.watchers import console
+from services.watchers.model import RunModel
+from services.watchers.sources import AliveChange, StatsStream
+from services.watchers.tensorboard import TensorBoardWriter
 
 STOP_ORDER = (("actor", "evaluator"), ("learner",), ("replay",))
+MODEL_WINDOW = 20_000
+"""Points the launcher's run model keeps (its table reads only the latest stats)."""
 BACKOFF_START_S = 1.0
 BACKOFF_MAX_S = 30.0
 DRAIN_STALL_S = 15.0
@@ -54,13 +61,14 @@ DRAIN_STALL_S = 15.0
 
 @dataclass
 class Child:
-    """One supervised service process."""
+    """One supervised service process (started by `spawner`, here or on a Ray node)."""
 
     role: str
     service_id: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen | None = None
+    spawner: Spawner = field(default_factory=LocalSpawner)
+    proc: ServiceProcess | None = None
     restarts: int = 0
     start_failures: int = 0
     ready: bool = False
@@ -73,26 +81,14 @@ class Child:
         return f"{self.role}/{self.service_id}"
 
     def start(self) -> None:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.log_path, "ab") as log:
-            self.proc = subprocess.Popen(
-                self.argv,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                preexec_fn=_die_with_parent,
-            )
+        self.proc = self.spawner.spawn(self.role, self.service_id, self.argv, self.log_path)
         self.started_at = time.monotonic()
         self.restart_at = None
         self.ready = False
 
     def last_error(self) -> str:
         """The last non-empty line of the service's log (its traceback's final line)."""
-        try:
-            lines = self.log_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return lines[-1] if lines else ""
+        return self.proc.last_line() if self.proc else last_line(self.log_path)
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -156,18 +152,24 @@ class Budget:
 
 
 def service_argv(
-    role: str, service_id: str, run_dir: Path, connect: str, secured: bool = False
+    role: str,
+    service_id: str,
+    run_dir: Path,
+    connect: str,
+    secured: bool = False,
+    listen_host: str = LOOPBACK,
 ) -> list[str]:
     """The command line that runs one service of the run (the same one a person types).
 
     A secured run's services are clients of the router, so all traffic passes its
-    access-control rules; otherwise they are peers that also link to each other directly.
+    access-control rules; otherwise they are peers that also link to each other directly,
+    listening on `listen_host`.
     """
     argv = [sys.executable, "-m", "services.cli", role, "--run-dir", str(run_dir)]
     if secured:
         argv += ["--connect", connect, "--mode", "client"]
     else:
-        argv += ["--connect", connect, "--listen", "tcp/127.0.0.1:0"]
+        argv += ["--connect", connect, "--listen", f"tcp/{listen_host}:0"]
     if role == "actor":
         argv += ["--actor-id", service_id]
     return argv
@@ -183,6 +185,7 @@ class Launcher:
         budget: when to end the run by itself.
         live: draw the rich live table (else print a status line every few seconds).
         resume: a resume (a config saved in the folder may be replaced by `cfg`).
+        spawner: where the services run (default: subprocesses of this machine).
 
     Raises:
         ConfigMismatch: the folder holds a different config and this is not a resume.
@@ -196,30 +199,32 @@ class Launcher:
         budget: Budget,
         live: bool,
         resume: bool = False,
+        spawner: Spawner | None = None,
     ) -> None:
         self.cfg = cfg
+        self.spawner = spawner or LocalSpawner()
         self.run_dir = run_dir
         self.folder = RunDir(run_dir)
         self.budget = budget
         self.live = live
         self.keys = Keys(cfg.name)
         self.stop = threading.Event()
-        self.stats: dict[str, Any] = {}
-        """The latest stats of each 'role/id', parsed into its role's model
-        (`services.plumbing.stats`)."""
-        self.last_eval: dict[str, Any] = {}
+        self.model = RunModel(cfg.name, window=MODEL_WINDOW)
+        """The run as the services report it (`services.watchers.model`): each service's
+        latest stats, in its role's model, and the last evaluation."""
+        self.board = TensorBoardWriter(self.model, self.folder.tensorboard)
         self.reason = ""
         self.exit_code = 0
         self.budget_spent = False
         self._budget_saved = 0.0
         self.folder.write_config_once(cfg, resume=resume)
         secured = access.secured(cfg.transport)
-        self.endpoint = local_endpoint("tls" if cfg.transport.tls.enabled else "tcp")
+        host = self.spawner.router_host
+        protocol = "tls" if cfg.transport.tls.enabled else "tcp"
+        self.endpoint = endpoint(free_port(host), host=host, protocol=protocol)
         self.router = Router(cfg, [self.endpoint])
         self.session = self.router.session
-        self.stats_in = subscribe(self.session, self.keys.stats_all, capacity=4096)
-        self.eval_in = subscribe(self.session, self.keys.metrics_eval, capacity=256)
-        self.alive_in = watch_alive(self.session, self.keys.alive_all)
+        self.stream = StatsStream(self.session, cfg.name)
         self.tokens: set[str] = set()
         self.seen_tokens: set[str] = set()
         roles = [("replay", "0"), ("learner", "0"), ("evaluator", "0")]
@@ -228,8 +233,9 @@ class Launcher:
             Child(
                 role,
                 sid,
-                service_argv(role, sid, run_dir, self.endpoint, secured),
+                service_argv(role, sid, run_dir, self.endpoint, secured, self.spawner.listen_host),
                 self.folder.service_log(role, sid),
+                self.spawner,
             )
             for role, sid in roles
         ]
@@ -240,13 +246,17 @@ class Launcher:
         self.stop.set()
 
     def write_state(self) -> None:
-        """`launch.json` in the run folder: the router endpoint and the services' pids."""
+        """`launch.json` in the run folder: the router endpoint, the services' pids and nodes."""
         state = {
             "run": self.cfg.name,
             "endpoint": self.endpoint,
             "launcher_pid": os.getpid(),
             "services": {
-                c.name: {"pid": c.proc.pid if c.proc else None, "restarts": c.restarts}
+                c.name: {
+                    "pid": c.proc.pid if c.proc else None,
+                    "node": c.proc.node if c.proc else None,
+                    "restarts": c.restarts,
+                }
                 for c in self.children
             },
         }
@@ -270,8 +280,9 @@ class Launcher:
 
     def _tick(self) -> None:
         self._collect()
+        self.board.write()
         self._supervise()
-        spent = self.budget.spent(self._replay().inserted)
+        spent = self.budget.spent(self.model.replay().inserted)
         if time.monotonic() - self._budget_saved >= BUDGET_SAVE_S:
             self._budget_saved = time.monotonic()
             self.budget.save(self.run_dir)
@@ -299,33 +310,24 @@ class Launcher:
                 self.stop.wait(0.25)
 
     def _collect(self) -> None:
-        for sample in self.stats_in.drain(limit=1000):
-            try:
-                msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
-            except wire.WireError:
+        for _, message in self.stream.drain(limit=1000):
+            if isinstance(message, AliveChange):
+                self._token(message)
                 continue
-            name = f"{msg.role}/{msg.service_id}"
-            parsed = parse_stats(msg.role, msg.values)
-            if parsed is not None:
-                self.stats[name] = parsed
-            child = self._by_name.get(name)
+            self.model.take(message)
+            child = self._by_name.get(message.name) if message.kind == "stats" else None
             if child is not None and child.alive():
                 child.ready, child.start_failures = True, 0
-        for sample in self.alive_in.drain(limit=1000):
-            name = "/".join(self.keys.last_chunks(str(sample.key_expr), "alive"))
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.tokens.add(name)
-                self.seen_tokens.add(name)
-            elif name in self.tokens:
-                self.tokens.discard(name)
-                if not self.stop.is_set():
-                    print(f"[launch] {name}: liveliness token gone", file=sys.stderr, flush=True)
-        for sample in self.eval_in.drain(limit=100):
-            try:
-                msg = wire.decode(sample.payload.to_bytes(), wire.Stats, self.cfg.name)
-            except wire.WireError:
-                continue
-            self.last_eval = msg.values
+
+    def _token(self, change: AliveChange) -> None:
+        """A liveliness token came or went; a token gone while the run goes on is printed."""
+        if change.alive:
+            self.tokens.add(change.name)
+            self.seen_tokens.add(change.name)
+        elif change.name in self.tokens:
+            self.tokens.discard(change.name)
+            if not self.stop.is_set():
+                print(f"[launch] {change.name}: liveliness token gone", file=sys.stderr, flush=True)
 
     def _supervise(self) -> None:
         now = time.monotonic()
@@ -377,10 +379,10 @@ class Launcher:
                     print(f"[launch] {child.name} did not stop; killing", file=sys.stderr)
                     child.proc.kill()
                     child.proc.wait()
+        self.spawner.close()
         self._collect()
-        self.stats_in.close()
-        self.eval_in.close()
-        self.alive_in.close()
+        self.stream.close()
+        self.board.close()
         self.router.close()
         self.budget.save(self.run_dir)
         self.folder.summary.write_text(self.status_line() + "\n")
@@ -389,7 +391,7 @@ class Launcher:
         """Learner updates the schedule owes for what replay inserted (None: no limiter)."""
         schedule = self.cfg.replay_schedule()
         spi = schedule.samples_per_insert or 0.0
-        inserted = self._replay().inserted
+        inserted = self.model.replay().inserted
         if spi <= 0:
             return None
         owed = (inserted - (schedule.min_size or 0)) * spi / self.cfg.learner.batch_size
@@ -405,7 +407,7 @@ class Launcher:
         last_step, last_progress = -1, time.monotonic()
         while learner.alive():
             self._collect()
-            step = self._learner().step
+            step = self.model.learner().step
             owed = self.expected_updates()
             if owed is None or step >= owed:
                 return
@@ -420,83 +422,20 @@ class Launcher:
                 return
             time.sleep(0.2)
 
-    def eval_summary(self) -> str:
-        """The last evaluation in a line: return, and the chapter-7 metrics when present."""
-        ev = self.last_eval
-        text = f"return {fmt(ev.get('return_mean'))} at version {ev.get('version', '-')}"
-        if "insight_J_bar" in ev:
-            text += (
-                f", in-sight J {fmt(ev.get('insight_J_bar'))}, navigation discovery "
-                f"{fmt(ev.get('navigation_discovery'))} (collisions "
-                f"{fmt(ev.get('navigation_collisions'))})"
-            )
-        return text
-
-    def _replay(self) -> ReplayStats:
-        stats = self.stats.get("replay/0")
-        return stats if isinstance(stats, ReplayStats) else ReplayStats()
-
-    def _learner(self) -> LearnerStats:
-        stats = self.stats.get("learner/0")
-        return stats if isinstance(stats, LearnerStats) else LearnerStats()
-
     def status_line(self) -> str:
-        replay, learner = self._replay(), self._learner()
-        actors = [v for v in self.stats.values() if isinstance(v, ActorStats)]
-        steps_per_s = sum(a.steps_per_s or 0.0 for a in actors)
-        return (
-            f"replay {replay.size} (inserted {replay.inserted}, gaps "
-            f"{replay.gaps}) | learner step {learner.step} version "
-            f"{learner.version} loss {fmt(learner.loss)} | actors "
-            f"{steps_per_s:.0f} steps/s | eval {self.eval_summary()} | "
-            f"restarts {sum(c.restarts for c in self.children)}{self._refusals()}"
-        )
-
-    def _refusals(self) -> str:
-        """The secured router's refusal counts (empty for an open run)."""
-        router = self.stats.get("router/0")
-        if not isinstance(router, RouterStats):
-            return ""
-        return (
-            f" | router refused {router.denied} messages, {router.refused_connections} connections"
-        )
+        """The run in one line (`services.watchers.console.status_line`)."""
+        return console.status_line(self.model, sum(c.restarts for c in self.children))
 
     def table(self):
-        """The live status table: one row per service."""
-        from rich.table import Table
-
-        table = Table(title=f"adfq-train run {self.cfg.name}  ({self.run_dir})", expand=False)
-        for column in ("service", "state", "restarts", "throughput", "details"):
-            table.add_column(column)
+        """The live status table: one row per supervised service."""
+        rows = []
         for child in self.children:
-            stats = self.stats.get(child.name)
             state = "up" if child.alive() else "restarting" if child.restart_at else "down"
             if child.alive() and child.name in self.seen_tokens - self.tokens:
                 state = "no token"
-            table.add_row(child.name, state, str(child.restarts), *self._describe(child, stats))
-        table.caption = f"last eval: {self.eval_summary()}{self._refusals()}   {self.reason}"
-        return table
-
-    def _describe(self, child: Child, stats: Any) -> tuple[str, str]:
-        """(throughput, details) of one service's row, from its parsed stats (None: none yet)."""
-        if stats is None:
-            stats = model_for(child.role)()
-        learner = self.stats.get("learner/0")
-        return stats.row(learner.version if isinstance(learner, LearnerStats) else None)
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGHUP it when the launcher dies, even by SIGKILL (Linux).
-
-    Without it a killed launcher leaves its services training on as orphans. SIGHUP, not the
-    launcher's own SIGTERM, so a service tells a dead launcher from an orderly stop and skips
-    the waits and the final snapshot nobody needs then (`ServiceShell.orphaned`).
-    """
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGHUP)
+            rows.append((child.name, state, child.restarts))
+        title = f"adfq-train run {self.cfg.name}  ({self.run_dir})"
+        return console.launch_table(self.model, title, rows, self.reason)
 
 
 def launch(
@@ -508,16 +447,22 @@ def launch(
     live: bool | None = None,
     resume: bool = False,
     dashboard_port: int | None = None,
+    backend: str = "local",
+    address: str = "auto",
 ) -> int:
     """Run the whole topology; returns the process exit code.
 
     `dashboard_port` set: also serve the run's web dashboard on that loopback port.
+    `backend` `ray`: the services run where the Ray cluster at `address` places them
+    (`services.runners.ray_backend`); `local`: as subprocesses here.
 
     Holds the run folder's lock (`services.plumbing.runlock`) for the whole run: a second launcher
     on
     the same folder exits 2 naming this one's pid.
     """
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if backend == "ray":
+        run_dir = run_dir.resolve()  # every node names the folder by the same path
     if live is None:
         live = sys.stdout.isatty()
     budget = Budget.resumed(run_dir, steps, minutes) if resume else Budget(steps, minutes)
@@ -537,8 +482,14 @@ def launch(
     os.environ[GENERATION_ENV] = str(generation)
     try:
         try:
-            launcher = Launcher(cfg, run_dir, num_actors, budget, live, resume=resume)
+            spawner = make_spawner(backend, cfg, run_dir, num_actors, address)
+        except BackendUnavailable as err:
+            print(f"launch: {err}", file=sys.stderr)
+            return 2
+        try:
+            launcher = Launcher(cfg, run_dir, num_actors, budget, live, resume, spawner)
         except ConfigMismatch as err:
+            spawner.close()
             print(f"launch: {err}", file=sys.stderr)
             return 2
         if dashboard_port is not None:

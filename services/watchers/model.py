@@ -10,20 +10,32 @@ chart) plus one chart per scalar key of the evaluation results, whatever the env
 reports (return for CartPole/Atari, J-bar/eta/discovery/collisions for tracking, success for
 stand-up). Evaluation curves are over environment steps (the result's `env_steps` when it
 carries one, else the transitions replay had inserted when it arrived); the rest over time.
+Messages come decoded (`services.watchers.decode`); each service keeps its latest stats as
+published and as its role's typed model, which the console views read. Every series also has
+its TensorBoard tag (`tensorboard_tag`), so the event files and the charts share one naming.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
-from services.plumbing.stats import ReplayStats, parse_stats
+from services.plumbing.stats import (
+    ActorStats,
+    LearnerStats,
+    ReplayStats,
+    RouterStats,
+    ServiceStats,
+)
+from services.watchers.decode import Record, stats_record
 
+StatsT = TypeVar("StatsT", bound=ServiceStats)
 RESTART_MATCH_NS = 60 * 10**9
 """A token's return and an uptime reset within this long are one restart, not two."""
 EVAL_X_KEYS = ("env_steps", "step")
@@ -79,6 +91,30 @@ STAT_SERIES = (
 """(role, stats key, chart id, series label with `{id}` for the service id); every key is a
 field of the role's stats model (`services.plumbing.stats`)."""
 
+_UNSEEN = re.compile(r"(?P<set>.+)_unseen_(?P<metric>.+)")
+
+
+def tensorboard_tag(role: str, key: str, service_id: str, label: str) -> str:
+    """The TensorBoard tag of one `STAT_SERIES` row: `<role>/<key>`, and `/<id>` when the
+    chart has a series per service (`actor/steps_per_s/0`)."""
+    return f"{role}/{key}/{service_id}" if "{id}" in label else f"{role}/{key}"
+
+
+def eval_tags(metrics: list[str]) -> dict[str, str]:
+    """{metric: TensorBoard tag} of one evaluation result's metrics, `eval/<metric>`, with a
+    set played on training and unseen maps split readably: `navigation_unseen_discovery` is
+    `eval/navigation_discovery/unseen` and its sibling `eval/navigation_discovery/train`."""
+    tags = {m: f"eval/{m}" for m in metrics}
+    for metric in metrics:
+        found = _UNSEEN.fullmatch(metric)
+        if found is not None:
+            seen = f"{found['set']}_{found['metric']}"
+            tags[metric] = f"eval/{seen}/unseen"
+            if seen in tags:
+                tags[seen] = f"eval/{seen}/train"
+    return tags
+
+
 SHOWN = {
     "actor": ("env_steps", "steps_per_s", "version", "return_mean_100", "episodes"),
     "replay": ("size", "inserted", "insert_per_s", "sample_per_s", "gaps"),
@@ -111,6 +147,13 @@ class Service:
     last_ns: int = 0
     uptime_s: float | None = None
     stats: dict[str, Any] = field(default_factory=dict)
+    """Its latest scalar stats (what the views' rows print)."""
+    values: dict[str, Any] = field(default_factory=dict)
+    """Its latest stats message as published, nested objects included (`status --json`)."""
+    model: ServiceStats | None = None
+    """Its latest stats that fit its role's model (`services.plumbing.stats`)."""
+    history: deque[tuple[int, dict[str, Any]]] = field(default_factory=lambda: deque(maxlen=0))
+    """(time ns, values) of its last messages, as many as the run model keeps."""
     _token_back_ns: int = -RESTART_MATCH_NS
     _uptime_reset_ns: int = -RESTART_MATCH_NS
 
@@ -167,10 +210,14 @@ class RunModel:
         run: the run name.
         window: points kept (oldest dropped first); at one stats message a second per service
             the default holds hours of a run.
+        history: stats messages kept per service (`Service.history`; 0: only the latest).
     """
 
-    def __init__(self, run: str, window: int = 200_000) -> None:
+    def __init__(self, run: str, window: int = 200_000, history: int = 0) -> None:
         self.run = run
+        self.history = history
+        self.tags: dict[tuple[str, str], str] = {}
+        """The TensorBoard tag of each (chart id, series label) seen."""
         self.points: deque[Point] = deque(maxlen=window)
         self.seq = 0
         self.services: dict[str, Service] = {}
@@ -186,6 +233,12 @@ class RunModel:
 
     # -- feeding --------------------------------------------------------------------------
 
+    def take(self, record: Record) -> bool:
+        """Take one decoded message (stats or evaluation); False when it changed nothing."""
+        if record.kind == "eval":
+            return self.add_eval(record.time_ns, record.values)
+        return self._add_stats(record)
+
     def add_stats(self, role: str, service_id: str, time_ns: int, values: dict[str, Any]) -> bool:
         """Take one stats message; False (and nothing changes) when it is not newer than the
         service's last one (the same message from MCAP and from Zenoh).
@@ -193,10 +246,19 @@ class RunModel:
         The values are read through the role's stats model; values that do not fit it (an
         incompatible publisher) are read as they are.
         """
+        return self._add_stats(stats_record(role, service_id, time_ns, values))
+
+    def _add_stats(self, record: Record) -> bool:
+        role, service_id, time_ns, values = (
+            record.role,
+            record.service_id,
+            record.time_ns,
+            record.values,
+        )
         service = self._service(role, service_id)
         if time_ns <= service.last_ns:
             return False
-        model = parse_stats(role, values)
+        model = record.stats
         read = values.get if model is None else partial(getattr, model)
         uptime = _number(read("uptime_s", None))
         if uptime is not None and service.uptime_s is not None and uptime < service.uptime_s:
@@ -207,6 +269,9 @@ class RunModel:
         service.uptime_s = uptime
         service.last_ns = time_ns
         service.stats = {k: v for k, v in values.items() if not isinstance(v, dict | list)}
+        service.values = values
+        service.model = model or service.model
+        service.history.append((time_ns, values))
         if isinstance(model, ReplayStats):
             self.env_steps = model.inserted or self.env_steps
         x = time_ns / 1e9
@@ -214,7 +279,9 @@ class RunModel:
             if s_role == role:
                 y = _number(read(key, None))
                 if y is not None:
-                    self._add(chart, label.format(id=service_id), x, y, time_ns)
+                    series = label.format(id=service_id)
+                    self.tags[(chart, series)] = tensorboard_tag(role, key, service_id, label)
+                    self._add(chart, series, x, y, time_ns)
         self.version += 1
         return True
 
@@ -234,8 +301,10 @@ class RunModel:
         metrics = eval_metrics(values)
         if isinstance(values.get("headline"), str) and values["headline"] in metrics:
             self.headline = values["headline"]
+        tags = eval_tags(list(metrics))
         for metric, y in metrics.items():
             chart = f"eval/{metric}"
+            self.tags[(chart, metric)] = tags[metric]
             if chart not in self.eval_charts:
                 self.eval_charts[chart] = Chart(chart, f"evaluation: {metric}", "env_steps", metric)
             self._add(chart, metric, x, y, time_ns)
@@ -256,6 +325,30 @@ class RunModel:
         self.version += 1
 
     # -- reading ----------------------------------------------------------------------------
+
+    def latest(self, name: str, kind: type[StatsT]) -> StatsT:
+        """The latest stats of service `name` ('role/id') as model `kind` (empty before any)."""
+        service = self.services.get(name)
+        found = service.model if service is not None else None
+        return found if isinstance(found, kind) else kind()
+
+    def replay(self) -> ReplayStats:
+        """The replay's latest stats (`replay/0`)."""
+        return self.latest("replay/0", ReplayStats)
+
+    def learner(self) -> LearnerStats:
+        """The learner's latest stats (`learner/0`)."""
+        return self.latest("learner/0", LearnerStats)
+
+    def router(self) -> RouterStats | None:
+        """The run router's latest stats (None: it publishes none, an open run)."""
+        service = self.services.get("router/0")
+        found = service.model if service is not None else None
+        return found if isinstance(found, RouterStats) else None
+
+    def actors(self) -> list[ActorStats]:
+        """The latest stats of every actor heard from."""
+        return [s.model for s in self.services.values() if isinstance(s.model, ActorStats)]
 
     def charts(self) -> list[Chart]:
         """Evaluation charts (the headline first, then by metric) then the stats charts."""
@@ -310,7 +403,8 @@ class RunModel:
         name = f"{role}/{service_id}"
         service = self.services.get(name)
         if service is None:
-            service = self.services[name] = Service(role, service_id)
+            service = Service(role, service_id, history=deque(maxlen=self.history))
+            self.services[name] = service
         return service
 
     def _add(self, chart: str, series: str, x: float, y: float, t_ns: int) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import threading
 import time
 from dataclasses import dataclass
@@ -21,15 +20,23 @@ from pathlib import Path
 
 import zenoh
 
-from services.plumbing import wire
-from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.rundir import RunDir
 from services.plumbing.transport import ROOT, Keys, open_session, subscribe, watch_alive
-from services.watchers.model import Monitor, RunModel
+from services.watchers.decode import EVAL_TOPIC, Record, decode_sample, read_recordings
+from services.watchers.model import Monitor
 
+__all__ = [
+    "EVAL_TOPIC",
+    "AliveChange",
+    "StatsStream",
+    "Target",
+    "TargetError",
+    "ZenohFeed",
+    "load_recordings",
+    "open_monitor",
+    "resolve_target",
+]
 log = logging.getLogger("adfq.monitor")
-EVAL_TOPIC = "/metrics/eval"
-_FILE = re.compile(r"(?P<role>[A-Za-z]+)-(?P<id>[A-Za-z0-9._]+)-\d+\.mcap")
 
 
 class TargetError(ValueError):
@@ -79,32 +86,68 @@ def load_recordings(monitor: Monitor, run: str, run_dir: Path) -> int:
 
     Messages go in time order across files. Returns the number of messages taken.
     """
-    found: list[tuple[int, str, str, dict]] = []
-    for path in recording_files(RunDir(run_dir).recordings):
-        match = _FILE.fullmatch(path.name)
-        if match is None:
-            continue
-        role, sid = match["role"], match["id"]
-        topics = {f"/stats/{role}/{sid}", EVAL_TOPIC}
-        try:
-            for topic, time_ns, values in read_messages(path, topics=topics):
-                if isinstance(values, dict):
-                    found.append((time_ns, topic, f"{role}/{sid}", values))
-        except (ValueError, OSError) as err:
-            log.warning("%s: skipped (%s)", path, err)
-    found.sort(key=lambda item: item[0])
-    taken = 0
+    records = read_recordings(run_dir)
     with monitor.lock:
         model = monitor.model(run)
         if model is None:
             return 0
-        for time_ns, topic, name, values in found:
-            role, sid = name.split("/")
-            if topic == EVAL_TOPIC:
-                taken += model.add_eval(time_ns, values)
-            else:
-                taken += model.add_stats(role, sid, time_ns, values)
-    return taken
+        return sum(model.take(record) for record in records)
+
+
+@dataclass(frozen=True)
+class AliveChange:
+    """A liveliness token of service `role/service_id` came (alive) or went, at `time_ns`."""
+
+    role: str
+    service_id: str
+    alive: bool
+    time_ns: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.role}/{self.service_id}"
+
+
+class StatsStream:
+    """The stats, evaluation results and liveliness changes of one run (or of every run) on an
+    open Zenoh session, decoded (`services.watchers.decode`) as they are pulled.
+
+    Args:
+        session: the session to subscribe on (its owner closes it).
+        run: the run name, or None for every run on the network (`adfq/*/...`).
+        evals: also subscribe to `metrics/eval`.
+        alive: also watch liveliness tokens (with the tokens already there).
+    """
+
+    def __init__(
+        self, session: zenoh.Session, run: str | None, evals: bool = True, alive: bool = True
+    ) -> None:
+        prefix = Keys(run).prefix if run is not None else f"{ROOT}/*"
+        self.stats_in = subscribe(session, f"{prefix}/stats/**", capacity=8192)
+        self.eval_in = (
+            subscribe(session, f"{prefix}/metrics/eval", capacity=1024) if evals else None
+        )
+        self.alive_in = watch_alive(session, f"{prefix}/alive/**", history=True) if alive else None
+
+    def drain(self, limit: int = 4096) -> list[tuple[str, Record | AliveChange]]:
+        """(run, message) of what has arrived, without blocking: stats, evaluation results,
+        then liveliness changes; messages that fail to decode are left out."""
+        out: list[tuple[str, Record | AliveChange]] = []
+        for inbox in (self.stats_in, self.eval_in, self.alive_in):
+            for sample in inbox.drain(limit=limit) if inbox is not None else ():
+                key = str(sample.key_expr)
+                run = _run_of(key)
+                alive = inbox is self.alive_in
+                message = _decode(sample, key, run, alive) if run is not None else None
+                if message is not None:
+                    out.append((run, message))
+        return out
+
+    def close(self) -> None:
+        """Undeclare the subscribers (idempotent)."""
+        for inbox in (self.stats_in, self.eval_in, self.alive_in):
+            if inbox is not None:
+                inbox.close()
 
 
 class ZenohFeed:
@@ -119,10 +162,7 @@ class ZenohFeed:
     def __init__(self, monitor: Monitor, connect: list[str], run: str | None) -> None:
         self.monitor = monitor
         self.session = open_session("client", None, connect, False)
-        prefix = Keys(run).prefix if run is not None else f"{ROOT}/*"
-        self.stats_in = subscribe(self.session, f"{prefix}/stats/**", capacity=8192)
-        self.eval_in = subscribe(self.session, f"{prefix}/metrics/eval", capacity=1024)
-        self.alive_in = watch_alive(self.session, f"{prefix}/alive/**", history=True)
+        self.stream = StatsStream(self.session, run)
         self.received = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="zenoh-feed", daemon=True)
@@ -134,48 +174,21 @@ class ZenohFeed:
 
     def pump(self) -> int:
         """Move what has arrived into the monitor now; returns the number of messages."""
-        stats = self.stats_in.drain(limit=4096)
-        evals = self.eval_in.drain(limit=256)
-        alive = self.alive_in.drain(limit=1024)
-        if not (stats or evals or alive):
+        arrived = self.stream.drain()
+        if not arrived:
             return 0
         with self.monitor.lock:
-            for sample in stats:
-                self._take(sample, "stats")
-            for sample in evals:
-                self._take(sample, "metrics")
-            for sample in alive:
-                self._take(sample, "alive")
-        self.received += len(stats) + len(evals) + len(alive)
-        return len(stats) + len(evals) + len(alive)
-
-    def _take(self, sample: zenoh.Sample, section: str) -> None:
-        """Add a stats, metrics or alive sample to the model of its run, if that run is shown."""
-        key = str(sample.key_expr)
-        run = _run_of(key)
-        model = self.monitor.model(run) if run else None
-        if model is None or run is None:
-            return
-        if section == "alive":
-            self._take_alive(sample, key, run, model)
-            return
-        try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Stats, run)
-        except wire.WireError as err:
-            log.debug("%s: rejected (%s)", key, err)
-            return
-        if section == "metrics":
-            model.add_eval(msg.time_ns, msg.values)
-        else:
-            model.add_stats(msg.role, msg.service_id, msg.time_ns, msg.values)
-
-    def _take_alive(self, sample: zenoh.Sample, key: str, run: str, model: RunModel) -> None:
-        """A liveliness token came or went: the service is up or gone."""
-        try:
-            role, sid = Keys(run).last_chunks(key, "alive")[:2]
-        except ValueError:
-            return
-        model.set_alive(role, sid, sample.kind == zenoh.SampleKind.PUT, time.time_ns())
+            for run, message in arrived:
+                model = self.monitor.model(run)
+                if model is None:
+                    continue
+                if isinstance(message, AliveChange):
+                    change = message
+                    model.set_alive(change.role, change.service_id, change.alive, change.time_ns)
+                else:
+                    model.take(message)
+        self.received += len(arrived)
+        return len(arrived)
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -193,9 +206,19 @@ class ZenohFeed:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
-        for inbox in (self.stats_in, self.eval_in, self.alive_in):
-            inbox.close()
+        self.stream.close()
         self.session.close()
+
+
+def _decode(sample: zenoh.Sample, key: str, run: str, alive: bool) -> Record | AliveChange | None:
+    """A sample of run `run`: a liveliness change (`alive`), or a stats or evaluation message."""
+    if not alive:
+        return decode_sample(key, sample.payload.to_bytes(), run)
+    try:
+        role, sid = Keys(run).last_chunks(key, "alive")[:2]
+    except ValueError:
+        return None
+    return AliveChange(role, sid, sample.kind == zenoh.SampleKind.PUT, time.time_ns())
 
 
 def _run_of(key: str) -> str | None:

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from reproduce.tracking import chapter6_config, chapter7_config, run
+from reproduce.tracking import chapter6_config, chapter7_config, run, thesis_ch7
 
 
 @pytest.mark.slow
@@ -40,6 +40,7 @@ def test_configs_follow_the_thesis():
     assert cfg.env.id == "adfq/ATTN-v0" and cfg.net.body == "attn"
     assert cfg.net.hidden == [512, 512, 512] and cfg.algo.gamma == 0.99
     assert cfg.algo.policy == "thompson" and cfg.learner.total_steps == 30_000
+    assert thesis_ch7()["discovery/unseen"].startswith("ATTN 96 %, ")  # envs.protocols' figure
     c6 = chapter6_config("DQN", "two-targets", 1, 1000)
     assert c6.algo.kind == "dqn" and c6.net.hidden == [256] * 3
     assert c6.replay.capacity == 1000 and c6.learner.target_update_every == 50

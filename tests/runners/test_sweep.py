@@ -25,6 +25,8 @@ from services.runners.sweep import (
 )
 from services.runners.sweep.report import TrialRecord, markdown, rank
 
+from .test_tensorboard import read_scalars
+
 ROOT = Path(__file__).resolve().parents[2]
 FINISHED = ("COMPLETE", "PRUNED")
 TINY = [
@@ -302,6 +304,7 @@ def test_a_tiny_cartpole_grid_runs_every_point_once(tmp_path: Path) -> None:
     assert any(line.startswith("Best: ") for line in lines)
     assert (folder / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (folder / "trials" / "0" / "config.toml").is_file()
+    assert "eval/return_mean" in read_scalars(folder / "trials" / "0" / "tensorboard")
     assert "Best: " in out.stdout
 
 

@@ -15,6 +15,7 @@ from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.versions import VERSION_BLOCK
 from services.watchers.status import collect_status
 
+from ..runners.test_tensorboard import SERIES, read_scalars
 from .helpers import FAST, cli, launch_cartpole, launch_state, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
@@ -120,6 +121,17 @@ def test_launch_two_actors_runs_to_its_budget(tmp_path):
     sizes = [len(b) for b in sampled]
     # Full batches of 50, except an actor's last one, flushed partial when it stops.
     assert all(1 <= n <= 50 for n in sizes) and sizes.count(50) >= len(sizes) - 2
+
+    live = read_scalars(run_dir / "tensorboard")
+    assert SERIES | {"actor/steps_per_s/1"} <= set(live), "launch wrote no TensorBoard series"
+    exported = subprocess.run(
+        cli("record", "export-tensorboard", str(run_dir), "--out", str(tmp_path / "export")),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert exported.returncode == 0, exported.stderr[-2000:]
+    assert set(read_scalars(tmp_path / "export")) == set(live), "export and launch differ"
 
     again = subprocess.run(
         cli("launch", "--run-dir", str(run_dir), "--resume"),

@@ -1,8 +1,11 @@
-"""The run monitor's bookkeeping: series, duplicates, restarts, evaluation metrics, sparklines."""
+"""The run monitor's bookkeeping: series, duplicates, restarts, evaluation metrics, sparklines,
+decoded records, the console's lines and the TensorBoard tags."""
 
 from __future__ import annotations
 
-from services.watchers.model import RunModel, eval_metrics, sparkline
+from services.watchers.console import service_cells, status_line
+from services.watchers.decode import eval_record, stats_record
+from services.watchers.model import RunModel, eval_metrics, eval_tags, sparkline
 from services.watchers.plot import trailing_mean
 
 S = 10**9
@@ -81,3 +84,38 @@ def test_sparkline_and_trailing_mean():
     assert sparkline([5.0, 5.0]) == "\u2584\u2584" and sparkline([]) == ""
     assert len(sparkline(list(map(float, range(100))), width=10)) == 10
     assert trailing_mean([1.0, 3.0, 5.0, 7.0], 2) == [1.0, 2.0, 4.0, 6.0]
+
+
+def test_decoded_records_feed_the_typed_latest_stats_and_the_console():
+    model = RunModel("r")
+    assert model.take(stats_record("learner", "0", 1 * S, {"step": 7, "version": 4, "loss": 0.5}))
+    assert model.take(stats_record("actor", "0", 1 * S, {"version": 1, "steps_per_s": 3.0}))
+    assert model.take(stats_record("actor", "1", 1 * S, {"version": "not a number"}))
+    assert model.take(eval_record("evaluator", "0", 2 * S, {"version": 4, "return_mean": 9.0}))
+    assert model.learner().step == 7 and model.replay().inserted == 0
+    assert service_cells(model, "actor/0")[1].startswith("version 1 (3 behind)")
+    assert model.services["actor/1"].model is None  # kept as published, not as a model
+    assert model.services["actor/1"].values == {"version": "not a number"}
+    line = status_line(model, restarts=2)
+    assert "learner step 7 version 4 loss 0.5" in line and "return 9 at version 4" in line
+    assert line.endswith("restarts 2")
+
+
+def test_every_series_has_one_tensorboard_tag():
+    model = RunModel("r")
+    _stats(model, "actor", "3", 1, steps_per_s=5.0)
+    _stats(model, "learner", "0", 1, loss=0.1, q_mean=2.0, sigma_mean=0.3, policy_lag=1.5)
+    model.add_eval(2 * S, {"version": 1, "step": 10, "return_mean": 1.0})
+    assert model.tags[("actor_rate", "actor 3")] == "actor/steps_per_s/3"
+    assert model.tags[("beliefs", "mean \u03c3")] == "learner/sigma_mean"
+    assert model.tags[("eval/return_mean", "return_mean")] == "eval/return_mean"
+    assert {(p.chart, p.series) for p in model.points} == set(model.tags)
+
+
+def test_sets_on_training_and_unseen_maps_get_readable_eval_tags():
+    tags = eval_tags(["insight_J_bar", "navigation_discovery", "navigation_unseen_discovery"])
+    assert tags == {
+        "insight_J_bar": "eval/insight_J_bar",
+        "navigation_discovery": "eval/navigation_discovery/train",
+        "navigation_unseen_discovery": "eval/navigation_discovery/unseen",
+    }

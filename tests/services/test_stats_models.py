@@ -15,6 +15,7 @@ from services.plumbing.stats import (
     parse_stats,
     publish_values,
 )
+from services.watchers.console import cells
 from services.watchers.model import SHOWN, STAT_SERIES, RunModel
 
 
@@ -50,7 +51,7 @@ def test_every_key_a_view_reads_is_a_field_of_its_roles_model(table):
 
 def test_rows_and_monitor_series_come_from_the_models():
     actor = parse_stats("actor", {"steps_per_s": 12.5, "version": 3, "in_flight": 1})
-    assert actor.row(learner_version=5) == (
+    assert cells(actor, learner_version=5) == (
         "12.5 steps/s",
         "version 3 (2 behind)  return(100) -  in flight 1  waited - s",
     )

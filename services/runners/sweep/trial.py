@@ -130,7 +130,7 @@ def run_trial(trial: Any, settings: SweepSettings, folder: Path) -> float:
         if trial.should_prune():
             raise optuna.TrialPruned(f"env step {step}: {value:.4g} is below the median")
 
-    history = train(cfg, progress=False, eval_callback=report)
+    history = train(cfg, progress=False, eval_callback=report, tensorboard_dir=run.tensorboard)
     metric, attrs = final_metric(cfg, history.final_weights, settings.episodes)
     for key, value in attrs.items():
         trial.set_user_attr(key, value)
