@@ -1,0 +1,133 @@
+"""Probe: is chapter 7's gap exploration or value learning? Train ADFQ on planner demonstrations.
+
+The planner clone (``bench/ch7_clone.py``) shows that the ATTN observation holds what
+navigation needs. This probe puts search-planner episodes of the training distribution into
+the replay before an inline ``attn`` run starts (a DQfD-style prefill, no extra loss). If the
+run then navigates, what the main job lacks is experience of purposeful navigation
+(exploration); if it does not, ADFQ's value learning does not extract navigation from such
+data in the budget (the update or the bootstrapping rounds). With the preset's 5 000-slot FIFO
+replay the demonstrations are gone after ~5 000 actor steps; ``--set replay.capacity=40000``
+keeps them for the whole run (run the same capacity without ``--demos`` as the control).
+
+The demonstrations are cached (``--cache``, keyed by episodes and plan budget), so a screen of
+several variants plans once. The final weights play the chapter-7 sets like ``ch7_clone``.
+
+Run: ``deploy/venv-run python bench/ch7_demos.py [--demos 40] [--budget 0.1] [--steps 30000]
+[--seed 0] [--eval-episodes 10] [--base-seed 3] [--set section.field=value ...] [--out F.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
+from tensordict import TensorDict
+
+from adfq.batches import transition_rows
+from adfq.config import load_config
+from adfq.policies import NetworkPolicy, build_eval_network
+from envs import env_factory
+from envs.tracking.evaluation import evaluate, protocol_sets, summarize
+from envs.tracking.planner import SearchPlanner
+from services.runners.inline import train
+
+DEMO_SEED = 70_000
+"""Reset seeds of the demonstration episodes: DEMO_SEED + i, apart from the actors' seeds."""
+
+
+def plan_episodes(episodes: int, budget: float, env_kwargs: dict) -> TensorDict:
+    """The planner's transitions [N] of ``episodes`` training-distribution episodes."""
+    env = env_factory("adfq/ATTN-v0", env_kwargs)()
+    planner = SearchPlanner(time_budget=budget)
+    columns: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "next", "term", "trunc")}
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=DEMO_SEED + episode)
+        planner.reset(env)
+        done = False
+        while not done:
+            action = planner.act(obs)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            for key, value in zip(
+                columns, (obs, action, reward, next_obs, terminated, truncated), strict=True
+            ):
+                columns[key].append(value)
+            obs, done = next_obs, terminated or truncated
+    env.close()
+    return transition_rows(
+        torch.as_tensor(np.stack(columns["obs"]), dtype=torch.float32),
+        torch.tensor(columns["act"], dtype=torch.int64),
+        torch.tensor(columns["rew"], dtype=torch.float32),
+        torch.as_tensor(np.stack(columns["next"]), dtype=torch.float32),
+        torch.tensor(columns["term"]),
+        torch.tensor(columns["trunc"]),
+        -1,
+    )
+
+
+def demonstrations(episodes: int, budget: float, env_kwargs: dict, cache: Path) -> TensorDict:
+    """``plan_episodes``, read from ``cache`` when it was planned before with these settings."""
+    path = cache / f"demos-{episodes}-{budget}.pt"
+    if path.exists():
+        columns = torch.load(path)
+        return TensorDict.from_dict(columns, batch_size=[len(columns["action"])])
+    data = plan_episodes(episodes, budget, env_kwargs)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(data.to_dict(), path)
+    return data
+
+
+def main() -> None:
+    """Plan (or load) the demonstrations, train, evaluate the final weights, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demos", type=int, default=40, help="planner episodes (0: none)")
+    parser.add_argument("--budget", type=float, default=0.1, help="planner seconds per plan")
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per set")
+    parser.add_argument("--base-seed", type=int, default=3, help="protocol_sets(base_seed)")
+    parser.add_argument("--set", action="append", default=[], help="config override")
+    parser.add_argument("--cache", type=Path, default=Path("runs/ch7-demos"))
+    parser.add_argument("--out", type=Path, help="write the summary rows as JSON here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    console = Console()
+    overrides = [f"seed={args.seed}", f"learner.total_steps={args.steps}", *args.set]
+    cfg = load_config(None, overrides, base="attn")
+    prefill = None
+    if args.demos:
+        start = time.perf_counter()
+        prefill = demonstrations(args.demos, args.budget, cfg.env.kwargs, args.cache)
+        console.print(f"{len(prefill)} demonstration steps ({time.perf_counter() - start:.0f} s)")
+    start = time.perf_counter()
+    history = train(cfg, progress=False, prefill=prefill)
+    console.print(f"trained {history.env_steps} steps in {time.perf_counter() - start:.0f} s")
+    env = env_factory(cfg.env.id, cfg.env.kwargs)()
+    net = build_eval_network(cfg, env.observation_space, int(env.action_space.n))
+    net.load_state_dict(history.final_weights)
+    sets = [
+        s
+        for s in protocol_sets(args.eval_episodes, args.base_seed)
+        if s.protocol in ("navigation", "discovery") or s.label == "in-sight/q=0.02"
+    ]
+    rows = summarize(evaluate({"adfq": NetworkPolicy(net, 0.05, 0)}, sets, cfg.env.id))
+    table = Table(title=f"{args.demos} demonstrations, {args.set or 'preset'}, seed {args.seed}")
+    for column in ("set", "discovery", "collisions", "J_bar"):
+        table.add_column(column, justify="right")
+    for r in rows:
+        table.add_row(
+            r["set"], f"{r['discovered']:.2f}", f"{r['collisions']:.1f}", f"{r['J_bar']:.2f}"
+        )
+    console.print(table)
+    if args.out:
+        record = {"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}
+        args.out.write_text(json.dumps(record, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
