@@ -24,8 +24,7 @@ from services.plumbing.transport import (
     watch_alive,
 )
 from services.watchers.status import collect_status
-
-from .helpers import FAST, launch_cartpole, launch_state, stats_records, wait_for
+from tests.services.helpers import FAST, launch_cartpole, launch_state, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 

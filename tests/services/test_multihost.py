@@ -14,7 +14,7 @@ import uuid
 
 import pytest
 
-from .helpers import FAST, cli, wait_for
+from tests.services.helpers import FAST, cli, wait_for
 
 pytestmark = pytest.mark.slow
 

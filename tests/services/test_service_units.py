@@ -25,8 +25,7 @@ from services.plumbing.transport import (
 )
 from services.replay.core import ReplayCore
 from services.replay.service import ReplayService
-
-from .helpers import cli, stats_records
+from tests.services.helpers import cli, stats_records
 
 
 def _cfg(tmp_path, *extra: str):

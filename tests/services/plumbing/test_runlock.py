@@ -9,8 +9,7 @@ import subprocess
 import pytest
 
 from services.plumbing.runlock import GENERATION_ENV, Generation, RunFolderBusy, RunLock
-
-from .helpers import cli
+from tests.services.helpers import cli
 
 
 def test_one_holder_at_a_time_and_each_launch_gets_a_new_generation(tmp_path):

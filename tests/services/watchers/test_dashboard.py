@@ -29,8 +29,7 @@ from typer.testing import CliRunner
 from services.cli import app
 from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.transport import free_port
-
-from .helpers import FAST, cli, launch_state, start_launch, wait_for
+from tests.services.helpers import FAST, cli, launch_state, start_launch, wait_for
 
 pytestmark = pytest.mark.slow
 

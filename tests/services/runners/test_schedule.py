@@ -18,8 +18,7 @@ from envs import env_factory
 from services.evaluator.core import EvaluatorCore
 from services.plumbing.rundir import RunDir
 from services.runners.inline import train
-
-from .helpers import cli, stats_records
+from tests.services.helpers import cli, stats_records
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 

@@ -26,9 +26,8 @@ from services.plumbing.transport import (
     subscribe,
 )
 from services.replay.core import ReplayCore
-
-from .helpers import cli, stats_records
-from .test_cores import _transitions
+from tests.services.helpers import cli, stats_records
+from tests.services.test_cores import _transitions
 
 
 def _attn_batches(steps: int) -> list[TensorDict]:
@@ -251,9 +250,7 @@ def _cartpole_messages(sizes: list[int]) -> list[TensorDict]:
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_compact_next_obs_samples_and_snapshots_are_those_of_the_full_layout(
-    tmp_path, prioritized
-):
+def test_compact_next_obs_samples_and_snapshots_are_those_of_the_full_layout(tmp_path, prioritized):
     """With ``compact_next_obs`` the stored bytes shrink, and yet every sample, through ring wraps,
     episode ends and a message longer than the capacity, and the snapshot equal the full
     layout's bit for bit; the snapshot restores into a replay that does not compact."""

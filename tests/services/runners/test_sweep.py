@@ -24,10 +24,9 @@ from services.runners.sweep import (
     validate,
 )
 from services.runners.sweep.report import TrialRecord, markdown, rank
+from tests.services.runners.test_tensorboard import read_scalars
 
-from .test_tensorboard import read_scalars
-
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 FINISHED = ("COMPLETE", "PRUNED")
 TINY = [
     "--preset",

@@ -17,8 +17,7 @@ pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
 
 from services.watchers.status import collect_status  # noqa: E402
-
-from .helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for  # noqa: E402
+from tests.services.helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.slow
 

@@ -14,9 +14,8 @@ from services.plumbing import wire
 from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.versions import VERSION_BLOCK
 from services.watchers.status import collect_status
-
-from ..runners.test_tensorboard import SERIES, read_scalars
-from .helpers import FAST, cli, launch_cartpole, launch_state, stats_records, wait_for
+from tests.services.helpers import FAST, cli, launch_cartpole, launch_state, stats_records, wait_for
+from tests.services.runners.test_tensorboard import SERIES, read_scalars
 
 pytestmark = pytest.mark.slow
 

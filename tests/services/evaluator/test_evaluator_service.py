@@ -31,8 +31,7 @@ from services.plumbing.transport import (
     subscribe,
 )
 from services.runners.inline import train
-
-from .helpers import wait_for
+from tests.services.helpers import wait_for
 
 
 class ExplodingEnv(gymnasium.Env):

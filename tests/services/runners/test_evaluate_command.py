@@ -18,8 +18,7 @@ from services.evaluator.core import EvaluatorCore
 from services.learner.core import LearnerCore
 from services.plumbing.rundir import RunDir
 from services.runners.inline import train
-
-from .helpers import cli
+from tests.services.helpers import cli
 
 
 def _run_folder(run_dir, cfg, weights=None):

@@ -22,8 +22,7 @@ from services.plumbing.transport import (
 )
 from services.watchers.dashboard.server import Dashboard
 from services.watchers.sources import Target
-
-from .helpers import wait_for
+from tests.services.helpers import wait_for
 
 
 def _get(url: str):
