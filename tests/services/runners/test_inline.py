@@ -111,3 +111,27 @@ def test_summary_statistics():
     assert s["first"] == [4, None]
     assert s["stay"][0] == pytest.approx(2 / 3)
     assert s["final"] == [200.0, 20.0]
+
+
+def test_prefilled_transitions_are_what_the_learner_samples():
+    """``train(prefill=)`` puts the transitions into the replay before the first step: a prefill
+    of terminal transitions with reward 100 (many times what CartPole pays) pulls the learned
+    values up, and the same run without it stays at CartPole's scale."""
+    from adfq.batches import transition_rows
+
+    cfg = _cfg("learner.total_steps=600", "evaluator.every_steps=600")
+    n = 5_000
+    obs = torch.zeros(n, 4)
+    prefill = transition_rows(
+        obs,
+        torch.zeros(n, dtype=torch.int64),
+        torch.full((n,), 100.0),
+        obs,
+        torch.ones(n, dtype=torch.bool),
+        torch.zeros(n, dtype=torch.bool),
+        -1,
+    )
+    plain = train(cfg, progress=False)
+    filled = train(cfg, progress=False, prefill=prefill)
+    assert plain.train and filled.train
+    assert filled.train[-1]["q_mean"] > 10 * max(1.0, plain.train[-1]["q_mean"])
