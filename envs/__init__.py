@@ -7,6 +7,7 @@ dependencies) loads only when that env is made.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -59,8 +60,14 @@ def env_factory(env_id: str, kwargs: dict[str, Any] | None = None) -> Callable[[
 
 
 def make_env(env_id: str, options: dict[str, Any]) -> gymnasium.Env:
-    """``gymnasium.make(env_id, **options)`` with the project's ids registered."""
-    return gymnasium.make(env_id, **options)
+    """``gymnasium.make(env_id, **options)`` with the project's ids registered.
+
+    Chapter 6's ``adfq/TargetTracking-v0`` is meant: gymnasium's "out of date" warning (in
+    colour, once per process, so once per async worker) is not shown for it.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*is out of date\. You should consider")
+        return gymnasium.make(env_id, **options)
 
 
 def env_spaces(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[Any, int]:
