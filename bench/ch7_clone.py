@@ -20,14 +20,13 @@ import time
 
 import numpy as np
 import torch
+from _ch7_play import ch7_sets, play
 from rich.console import Console
-from rich.table import Table
 
 from adfq.config import load_config
 from adfq.nets import build_network
 from adfq.policies import NetworkPolicy
 from envs import env_factory
-from envs.tracking.evaluation import evaluate, protocol_sets, summarize
 from envs.tracking.planner import SearchPlanner
 
 
@@ -95,26 +94,10 @@ def main() -> None:
     obs, actions = collect(args.episodes, args.budget, cfg.env.kwargs)
     console.print(f"collected {len(obs)} planner steps in {time.perf_counter() - start:.0f} s")
     net = fit(cfg, obs, actions, args.epochs, console)
-    sets = [
-        s
-        for s in protocol_sets(args.eval_episodes, args.base_seed)
-        if s.protocol in ("navigation", "discovery") or s.label == "in-sight/q=0.02"
-    ]
     planner = SearchPlanner(time_budget=args.budget)
     methods = {"clone": NetworkPolicy(net, 0.05, 0), "planner": planner}
-    rows = evaluate(methods, sets, "adfq/ATTN-v0", progress=True)
-    table = Table(title=f"planner clone, {args.eval_episodes} episodes per set")
-    for column in ("method", "set", "discovery", "collisions", "J_bar"):
-        table.add_column(column, justify="right")
-    for r in summarize(rows):
-        table.add_row(
-            r["method"],
-            r["set"],
-            f"{r['discovered']:.2f}",
-            f"{r['collisions']:.1f}",
-            f"{r['J_bar']:.2f} ± {r['J_bar_sd']:.2f}",
-        )
-    console.print(table)
+    sets = ch7_sets(args.eval_episodes, args.base_seed)
+    play(methods, sets, f"planner clone, {args.eval_episodes} episodes per set", console)
 
 
 if __name__ == "__main__":

@@ -19,21 +19,19 @@ Run: ``deploy/venv-run python bench/ch7_demos.py [--demos 40] [--budget 0.1] [--
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from _ch7_play import ch7_sets, play
 from rich.console import Console
-from rich.table import Table
 from tensordict import TensorDict
 
 from adfq.batches import transition_rows
 from adfq.config import load_config
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs import env_factory
-from envs.tracking.evaluation import evaluate, protocol_sets, summarize
 from envs.tracking.planner import SearchPlanner
 from services.runners.inline import train
 
@@ -110,23 +108,9 @@ def main() -> None:
     env = env_factory(cfg.env.id, cfg.env.kwargs)()
     net = build_eval_network(cfg, env.observation_space, int(env.action_space.n))
     net.load_state_dict(history.final_weights)
-    sets = [
-        s
-        for s in protocol_sets(args.eval_episodes, args.base_seed)
-        if s.protocol in ("navigation", "discovery") or s.label == "in-sight/q=0.02"
-    ]
-    rows = summarize(evaluate({"adfq": NetworkPolicy(net, 0.05, 0)}, sets, cfg.env.id))
-    table = Table(title=f"{args.demos} demonstrations, {args.set or 'preset'}, seed {args.seed}")
-    for column in ("set", "discovery", "collisions", "J_bar"):
-        table.add_column(column, justify="right")
-    for r in rows:
-        table.add_row(
-            r["set"], f"{r['discovered']:.2f}", f"{r['collisions']:.1f}", f"{r['J_bar']:.2f}"
-        )
-    console.print(table)
-    if args.out:
-        record = {"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}
-        args.out.write_text(json.dumps(record, indent=1, default=float))
+    title = f"{args.demos} demonstrations, {args.set or 'preset'}, seed {args.seed}"
+    sets = ch7_sets(args.eval_episodes, args.base_seed)
+    play({"adfq": NetworkPolicy(net, 0.05, 0)}, sets, title, console, args.out, args)
 
 
 if __name__ == "__main__":

@@ -16,19 +16,17 @@ Run: ``deploy/venv-run python bench/ch7_sb3.py [--steps 30000] [--seed 0] [--hid
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import torch
+from _ch7_play import ch7_sets, play
 from rich.console import Console
-from rich.table import Table
 from stable_baselines3 import DQN
 
 from adfq.config import load_config
 from adfq.policies import NetworkPolicy
 from envs import env_factory
-from envs.tracking.evaluation import evaluate, protocol_sets, summarize
 
 
 class QValues(torch.nn.Module):
@@ -79,23 +77,9 @@ def main() -> None:
     model.learn(total_timesteps=args.steps)
     console.print(f"trained {args.steps} steps in {time.perf_counter() - start:.0f} s")
     net = QValues(model).eval()
-    sets = [
-        s
-        for s in protocol_sets(args.eval_episodes, args.base_seed)
-        if s.protocol in ("navigation", "discovery") or s.label == "in-sight/q=0.02"
-    ]
-    rows = summarize(evaluate({"sb3-dqn": NetworkPolicy(net, 0.05, 0)}, sets, cfg.env.id))
-    table = Table(title=f"SB3 DQN, MLP {args.hidden}, {args.steps} steps, seed {args.seed}")
-    for column in ("set", "discovery", "collisions", "J_bar"):
-        table.add_column(column, justify="right")
-    for r in rows:
-        table.add_row(
-            r["set"], f"{r['discovered']:.2f}", f"{r['collisions']:.1f}", f"{r['J_bar']:.2f}"
-        )
-    console.print(table)
-    if args.out:
-        record = {"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}
-        args.out.write_text(json.dumps(record, indent=1, default=float))
+    title = f"SB3 DQN, MLP {args.hidden}, {args.steps} steps, seed {args.seed}"
+    sets = ch7_sets(args.eval_episodes, args.base_seed)
+    play({"sb3-dqn": NetworkPolicy(net, 0.05, 0)}, sets, title, console, args.out, args)
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ __all__ = [
     "TargetError",
     "ZenohFeed",
     "load_recordings",
+    "feed_monitor",
     "open_monitor",
     "resolve_target",
 ]
@@ -234,10 +235,20 @@ def open_monitor(target: Target, window: int = 200_000) -> tuple[Monitor, ZenohF
         TargetError: Zenoh cannot reach the endpoint.
     """
     monitor = Monitor(target.run, window)
+    return monitor, feed_monitor(monitor, target)
+
+
+def feed_monitor(monitor: Monitor, target: Target) -> ZenohFeed:
+    """Fill `monitor` (the dashboard passes its ``SpreadMonitor``) with the target's recorded
+    history, then start its live feed.
+
+    Raises:
+        TargetError: Zenoh cannot reach the endpoint.
+    """
     try:
         feed = ZenohFeed(monitor, target.connect, target.run)
     except zenoh.ZError as err:
         raise TargetError(f"cannot reach {', '.join(target.connect)}: {err}") from err
     if target.run_dir is not None and target.run is not None:
         load_recordings(monitor, target.run, target.run_dir)
-    return monitor, feed.start()
+    return feed.start()

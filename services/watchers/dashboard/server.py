@@ -31,7 +31,7 @@ from starlette.staticfiles import StaticFiles
 from services.watchers.dashboard.episodes import EpisodeFeed, FrameStore
 from services.watchers.dashboard.panels import SpreadMonitor, panels_json
 from services.watchers.model import Monitor, RunModel
-from services.watchers.sources import Target, TargetError, ZenohFeed, load_recordings
+from services.watchers.sources import Target, TargetError, ZenohFeed, feed_monitor
 
 STATIC = Path(__file__).parent / "static"
 PUSH_EVERY_S = 0.05
@@ -186,7 +186,7 @@ class Dashboard:
         self.episodes: list[EpisodeFeed] = []
         try:
             for target, shown in zip(targets, _page_names(targets), strict=True):
-                self.feeds.append(_open_feed(_Renamed(self.monitor, target.run, shown), target))
+                self.feeds.append(feed_monitor(_Renamed(self.monitor, target.run, shown), target))
                 session = self.feeds[-1].session
                 self.episodes.append(EpisodeFeed(session, self.frames, target.run, shown))
         except TargetError:
@@ -262,24 +262,6 @@ class _Renamed:
         if self.run is None:
             return self.monitor.model(run)
         return self.monitor.model(self.shown or run) if run == self.run else None
-
-
-def _open_feed(monitor: Any, target: Target) -> ZenohFeed:
-    """`sources.open_monitor` into the dashboard's monitor (whose models keep the SDs for the
-    bands): the target's recorded history, then its live feed.
-
-    Raises:
-        TargetError: Zenoh cannot reach the endpoint.
-    """
-    import zenoh
-
-    try:
-        feed = ZenohFeed(monitor, target.connect, target.run)
-    except zenoh.ZError as err:
-        raise TargetError(f"cannot reach {', '.join(target.connect)}: {err}") from err
-    if target.run_dir is not None and target.run is not None:
-        load_recordings(monitor, target.run, target.run_dir)
-    return feed.start()
 
 
 def _check_port(host: str, port: int) -> None:
