@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 
@@ -117,3 +118,48 @@ def test_a_cluster_without_enough_actor_slots_is_refused(tmp_path, cluster):
         RayUnavailable, match="3 actors need 3 adfq_actor slots; the cluster offers 2"
     ):
         RaySpawner(cfg, tmp_path, 3, cluster[0])
+
+
+def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(tmp_path, cluster):
+    """kill -9 of the launcher: Ray ends the dead driver's hosts, each host's service gets its
+    parent-death signal, and nothing of the run survives; ``--resume`` then runs to the budget."""
+    address, _, _ = cluster
+    run_dir, budget = tmp_path / "run", 3000
+    run_dir.parent.mkdir(exist_ok=True)
+    args = _ray_args(address, 2, "--steps", str(budget))
+    proc = start_launch(run_dir, *args)
+    state = wait_for(lambda: launch_state(run_dir), 90, "launch.json")
+
+    def inserted() -> int:
+        replay = collect_status([state["endpoint"]], state["run"], 1.0)[1].get("replay/0")
+        return (replay or {}).get("inserted", 0)
+
+    wait_for(lambda: inserted() > 0, 120, "the first inserts")
+    pids = [s["pid"] for s in launch_state(run_dir)["services"].values()]
+    assert len(pids) == 5 and all(pids)
+    proc.kill()
+    proc.wait(timeout=10)
+    killed = time.monotonic()
+
+    def alive() -> list[int]:
+        found = []
+        for pid in pids:
+            try:
+                os.kill(pid, 0)
+                found.append(pid)
+            except ProcessLookupError:
+                pass
+        return found
+
+    wait_for(lambda: not alive(), 60, "every service of the run to stop")
+    print(f"every service gone {time.monotonic() - killed:.1f} s after the launcher's kill -9")
+    done = subprocess.run(
+        cli("launch", "--run-dir", str(run_dir), "--resume", *args),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "step budget reached" in done.stderr
+    replay = stats_records(run_dir, "replay")[-1]
+    assert budget <= replay["inserted"] < budget + 100 and replay["gaps"] == 0
