@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -79,7 +80,16 @@ def test_a_ray_launch_places_the_services_and_runs_to_its_budget(tmp_path, clust
     assert stats_records(run_dir, "learner")[-1]["version"] >= 1
 
 
-def test_a_killed_actor_under_ray_is_restarted_on_its_node_and_counted(tmp_path, cluster):
+def _parent(pid: int) -> int:
+    """The parent pid of `pid` (a service's parent is the Ray worker hosting it)."""
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.parametrize("victim", ["service", "host"])
+def test_a_killed_actor_under_ray_is_restarted_on_its_node_and_counted(tmp_path, cluster, victim):
+    """kill -9 of an actor's process, or of the Ray worker hosting it (the service then gets
+    its parent-death signal): the launcher starts it again on a node with a slot."""
     address, _, worker = cluster
     run_dir = tmp_path / "run"
     run_dir.parent.mkdir(exist_ok=True)
@@ -92,7 +102,10 @@ def test_a_killed_actor_under_ray_is_restarted_on_its_node_and_counted(tmp_path,
 
         wait_for(lambda: "0" in (replay_stats() or {}).get("actors", {}), 120, "actor 0's inserts")
         killed = state["services"]["actor/0"]["pid"]
-        os.kill(killed, signal.SIGKILL)
+        target = killed if victim == "service" else _parent(killed)
+        if victim == "host":
+            assert "ServiceHost" in Path(f"/proc/{target}/cmdline").read_text(errors="replace")
+        os.kill(target, signal.SIGKILL)
         replay = wait_for(
             lambda: (s := replay_stats()) and s["actors"]["0"]["restarts"] >= 1 and s,
             90,
@@ -105,7 +118,7 @@ def test_a_killed_actor_under_ray_is_restarted_on_its_node_and_counted(tmp_path,
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 0
     log = (run_dir.parent / f"{run_dir.name}-launch.log").read_text()
-    assert "actor/0 exited with -9; restart in 1 s" in log
+    assert "actor/0 exited with -9; restart in 1 s" in log, log[-2000:]
 
 
 def test_a_cluster_without_enough_actor_slots_is_refused(tmp_path, cluster):
