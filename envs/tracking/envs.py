@@ -29,7 +29,9 @@ Observation layout (float32, Box):
 Constructor options (all envs): ``num_targets``, ``map_name`` (``"empty"``, ``"train"``,
 ``"unseen"``), ``map_size`` (metres, empty maps), ``q`` (true target noise), ``q_b`` (belief
 noise), ``v_max``, ``a2b``/``b2t`` (initial distance ranges), ``blocked`` (None, True, False),
-``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``render_mode``; ATTN
+``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``collision_penalty`` (what
+a step into an obstacle costs in chapter 7's reward, below ``min(0, r)``; 1 as the author's code),
+``render_mode``; ATTN
 also ``side_patch_ahead`` (metres forward of the left/right visit patches' centres, see
 :func:`envs.tracking.visitmap.patch_centres`).
 ``reset(options=...)`` accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
@@ -120,6 +122,7 @@ class TrackingEnv(gym.Env):
         episode_len: int = 100,
         repulsion_squared: bool = False,
         side_patch_ahead: float = 0.0,
+        collision_penalty: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
         if int(num_targets) < 1:
@@ -150,6 +153,9 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"episode_len: must be >= 1 (got {episode_len})")
         self.episode_len = int(episode_len)
         self.repulsion_squared = bool(repulsion_squared)
+        if not 0.0 <= collision_penalty <= 1000.0:
+            raise ValueError(f"collision_penalty: must be in [0, 1000] (got {collision_penalty})")
+        self.collision_penalty = float(collision_penalty)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: must be None or 'rgb_array' (got {render_mode!r})")
         self.render_mode = render_mode
@@ -343,7 +349,7 @@ class TrackingEnv(gym.Env):
         if self.reward_kind == "ch7":
             r = 0.1 * float(np.mean(-logdet_post))
             if collision:
-                r = min(0.0, r) - 1.0
+                r = min(0.0, r) - self.collision_penalty
             return r
         o_r, _ = scan.closest()
         p = min(1.0, 0.25 / (o_r * o_r)) if o_r < SENSOR_RANGE else 0.0

@@ -115,6 +115,19 @@ def test_collision_attempt_keeps_position_and_penalises():
     assert r <= -1.0
 
 
+def test_collision_penalty_is_what_a_step_into_a_wall_costs_below_min_0_r():
+    rewards = {}
+    for penalty in (1.0, 10.0):
+        env = TargetTrackingV1Env(map_name="empty", collision_penalty=penalty)
+        env.reset(seed=0)
+        env.agent[:] = (1.5, 30.0, math.pi)
+        _, rewards[penalty], _, _, info = env.step(4)
+        assert info["collision"]
+    assert rewards[10.0] == pytest.approx(rewards[1.0] - 9.0)
+    with pytest.raises(ValueError, match="collision_penalty"):
+        TargetTrackingV1Env(map_name="empty", collision_penalty=-1.0)
+
+
 def test_chapter7_reward_without_observation_is_from_the_prediction():
     env = TargetTrackingV1Env(map_name="empty", a2b=(15, 20), b2t=(0, 3), freeze_until_seen=True)
     _, info = env.reset(seed=3)
