@@ -6,7 +6,9 @@ of sight, behind obstacles) with the protocol's own policy seed, so the picture 
 the reported rates counted. The end state is drawn by `envs.tracking.render.draw_frame` (the
 renderer of `adfq-train render-episode`): obstacles, visit map, the agent's and target's paths,
 the belief ellipse. The PNG is bounded (`MAX_PNG_BYTES`): a larger one is drawn again smaller.
-Other env families have no picture (`episode_picture` returns None).
+A stand-up run's picture is the robot's final pose after the protocol's first fallen pose
+(pybullet's headless renderer, enlarged). Other env families have no picture
+(`episode_picture` returns None).
 """
 
 from __future__ import annotations
@@ -40,11 +42,13 @@ def episode_picture(core: EvaluatorCore) -> Picture | None:
     """Play and draw one protocol episode with the network as loaded in `core` now.
 
     Returns:
-        The picture, or None when the run's protocol is not tracking.
+        The picture, or None when the run's protocol is neither tracking nor stand-up.
     """
     from envs.tracking.evaluation import run_episode
     from envs.tracking.render import draw_frame
 
+    if core.protocol.name == "standup":
+        return _standup_picture(core)
     if core.protocol.name != "tracking":
         return None
     task = core.env.unwrapped
@@ -71,10 +75,46 @@ def episode_picture(core: EvaluatorCore) -> Picture | None:
     raise ValueError(f"episode picture: over {MAX_PNG_BYTES} bytes even at {SIZES_IN[-1]} in")
 
 
-def _png(rgb: np.ndarray) -> bytes:
-    """`[H, W, 3]` uint8 as PNG bytes (Pillow, with its size optimisation)."""
+STANDUP_SCALE = 3
+"""The stand-up frame (160 x 120 pixels) is shown this many times larger."""
+
+
+def _standup_picture(core: EvaluatorCore) -> Picture:
+    """The stand-up protocol's first fallen pose played by the policy (its own seed, as the
+    protocol plays it); the robot's final pose."""
+    from envs.standup.evaluation import EVAL_STARTS, run_trial
+
+    ctx = core.context()
+    agent = ctx.make_policy(core.cfg.evaluator.eps, derive_seed(0, "standup", "policy"))
+    env = ctx.env(render_mode="rgb_array")
+    seed, side = EVAL_STARTS[0]
+
+    def policy(obs: np.ndarray, step: int) -> int:
+        if step == 0 and hasattr(agent, "reset"):
+            agent.reset(env)
+        return int(agent.act(obs))
+
+    try:
+        trial = run_trial(env, policy, seed, side)
+        frame = env.render()
+    finally:
+        env.close()
+    outcome = "stood up" if trial["success"] else "did not stand up"
+    caption = (
+        f"stand-up, fallen pose 1 ({side}): {outcome} in {trial['transitions']} actions, "
+        f"return {trial['return']:.1f}; the final pose"
+    )
+    return Picture(_png(frame, STANDUP_SCALE), caption)
+
+
+def _png(rgb: np.ndarray, scale: int = 1) -> bytes:
+    """`[H, W, 3]` uint8 as PNG bytes (Pillow, with its size optimisation), `scale` times
+    larger (nearest pixel)."""
     from PIL import Image
 
+    image = Image.fromarray(rgb)
+    if scale > 1:
+        image = image.resize((image.width * scale, image.height * scale), Image.NEAREST)
     out = io.BytesIO()
-    Image.fromarray(rgb).save(out, format="PNG", optimize=True)
+    image.save(out, format="PNG", optimize=True)
     return out.getvalue()
