@@ -176,3 +176,43 @@ def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(
     assert "step budget reached" in done.stderr
     replay = stats_records(run_dir, "replay")[-1]
     assert budget <= replay["inserted"] < budget + 100 and replay["gaps"] == 0
+
+
+def test_a_killed_node_s_actors_come_back_on_another_node_with_slots(tmp_path):
+    """kill -9 of a worker node (its raylet and workers, so its hosts and their services): the
+    launcher restarts its actors, and Ray places them on a node that still offers slots."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    head = {"num_cpus": 1, "resources": {"adfq_storage": 1}, "include_dashboard": False}
+    made = Cluster(initialize_head=True, head_node_args=head)
+    try:
+        doomed = made.add_node(num_cpus=1, resources={"adfq_actor": 1})
+        made.wait_for_nodes()
+        run_dir = tmp_path / "run"
+        run_dir.parent.mkdir(exist_ok=True)
+        proc = start_launch(run_dir, *_ray_args(made.address, 1, "--minutes", "4"))
+        try:
+            state = wait_for(lambda: launch_state(run_dir), 90, "launch.json")
+
+            def replay_stats():
+                return collect_status([state["endpoint"]], state["run"], 1.0)[1].get("replay/0")
+
+            wait_for(lambda: "0" in (replay_stats() or {}).get("actors", {}), 120, "inserts")
+            assert launch_state(run_dir)["services"]["actor/0"]["node"] == doomed.node_id
+            spare = made.add_node(num_cpus=1, resources={"adfq_actor": 1})
+            made.wait_for_nodes()
+            made.remove_node(doomed, allow_graceful=False)
+
+            def moved():
+                actor = launch_state(run_dir)["services"]["actor/0"]
+                stats = replay_stats() or {}
+                restarted = stats.get("actors", {}).get("0", {}).get("restarts", 0) >= 1
+                return actor["node"] == spare.node_id and restarted and actor
+
+            actor = wait_for(moved, 180, "actor 0 to come back on the spare node")
+            assert actor["restarts"] >= 1
+            assert (replay_stats() or {})["gaps"] == 0
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=120) == 0
+    finally:
+        made.shutdown()
