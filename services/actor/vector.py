@@ -69,12 +69,16 @@ def step(
         ``(next_obs, reward, terminated, truncated, obs)``: next_obs [E, *obs] holds the real
         last observation of an env whose episode ended; obs [E, *obs] is what each env shows
         now (the reset observation there); reward [E] float64; terminated, truncated [E] bool.
-        Both observation arrays are copies in the wire dtype (uint8 kept, the rest float32).
+        Both are copies of the vector env's buffer in the wire dtype (uint8 kept, the rest
+        float32), and one array when no episode ended (neither is written to afterwards).
     """
     obs, reward, terminated, truncated, info = vec.step(actions)
     now = _wire(obs, copy=True)
+    ended = np.flatnonzero(np.logical_or(terminated, truncated))
+    if len(ended) == 0:
+        return now, reward, terminated, truncated, now
     next_obs = now.copy()
-    for i in np.flatnonzero(np.logical_or(terminated, truncated)):
+    for i in ended:
         next_obs[i] = info["final_obs"][i]
     return next_obs, reward, terminated, truncated, now
 
