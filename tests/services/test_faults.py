@@ -28,8 +28,9 @@ from tests.services.helpers import FAST, launch_cartpole, launch_state, stats_re
 
 pytestmark = pytest.mark.slow
 
-BUDGET = 12000
-"""Long enough that the run is still going when replay is killed (a run does ~400 steps/s)."""
+BUDGET = 24000
+"""Long enough that the run is still going when replay is killed and when the forged weights are
+refused (a run does 400-1 600 steps/s here)."""
 
 
 def _stats(state, role_id):
