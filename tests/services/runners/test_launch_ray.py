@@ -6,6 +6,7 @@ so placement is visible: actors on the second node, replay, learner and evaluato
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ pytest.importorskip("ray")
 
 from ray.cluster_utils import Cluster  # noqa: E402
 
+from services.plumbing.rundir import RunDir  # noqa: E402
 from services.watchers.status import collect_status  # noqa: E402
 from tests.services.helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for  # noqa: E402
 
@@ -144,14 +146,24 @@ def test_a_cluster_without_enough_actor_slots_is_refused(tmp_path, cluster):
         RaySpawner(cfg, tmp_path, 3, cluster[0])
 
 
+def _reached(run_dir: Path, seen: int) -> int:
+    """The most transitions a killed run is known to have inserted (`seen` live, its budget file,
+    its replay's recorded stats): a resume budget above it has work left, however fast the host."""
+    budget_file = RunDir(run_dir).budget
+    saved = json.loads(budget_file.read_text()).get("inserted", 0) if budget_file.exists() else 0
+    recorded = [r["inserted"] for r in stats_records(run_dir, "replay")]
+    return max([seen, saved, *recorded])
+
+
 def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(tmp_path, cluster):
     """kill -9 of the launcher: Ray ends the dead driver's hosts, each host's service gets its
-    parent-death signal, and nothing of the run survives; ``--resume`` then runs to the budget."""
+    parent-death signal, and nothing of the run survives; ``--resume --steps N`` then runs to N.
+
+    The first launch has a time budget only: a step budget could be spent before the kill lands."""
     address, _, _ = cluster
-    run_dir, budget = tmp_path / "run", 3000
+    run_dir = tmp_path / "run"
     run_dir.parent.mkdir(exist_ok=True)
-    args = _ray_args(address, 2, "--steps", str(budget))
-    proc = start_launch(run_dir, *args)
+    proc = start_launch(run_dir, *_ray_args(address, 2, "--minutes", "4"))
     state = wait_for(lambda: launch_state(run_dir), 90, "launch.json")
 
     def inserted() -> int:
@@ -159,6 +171,7 @@ def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(
         return (replay or {}).get("inserted", 0)
 
     wait_for(lambda: inserted() > 0, 120, "the first inserts")
+    seen = inserted()
     pids = [s["pid"] for s in launch_state(run_dir)["services"].values()]
     assert len(pids) == 5 and all(pids)
     proc.kill()
@@ -177,8 +190,15 @@ def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(
 
     wait_for(lambda: not alive(), 60, "every service of the run to stop")
     print(f"every service gone {time.monotonic() - killed:.1f} s after the launcher's kill -9")
+    budget = 2 * _reached(run_dir, seen) + 5000  # room for inserts after the last sighting
     done = subprocess.run(
-        cli("launch", "--run-dir", str(run_dir), "--resume", *args),
+        cli(
+            "launch",
+            "--run-dir",
+            str(run_dir),
+            "--resume",
+            *_ray_args(address, 2, "--steps", str(budget)),
+        ),
         capture_output=True,
         text=True,
         timeout=240,
