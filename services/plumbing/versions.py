@@ -49,8 +49,10 @@ def reserved_versions(path: Path) -> int:
 class VersionCeiling:
     """`allows(version)`: False for a version above what the run's learner ever reserved.
 
-    The reservation is re-read (at most every `refresh_s`) only when a version exceeds the one
-    last read, so the check costs nothing while versions stay inside a block. A service that
+    The reservation is re-read only when a version exceeds the one last read, so the check costs
+    nothing while versions stay inside a block: at once for a version of the next block (the
+    learner may just have reserved it), at most every `refresh_s` for one further above (a flood of
+    forged versions costs a file read per `refresh_s`, and delays no real one). A service that
     does not share the learner's run folder (a remote actor) has no file to read and allows
     every version: there the transport's access control (only the learner's identity may
     publish weights) is what keeps forged weights out.
@@ -67,7 +69,8 @@ class VersionCeiling:
         if version <= self.ceiling:
             return True
         now = time.monotonic()
-        if now - self._read_at >= self.refresh_s or self.ceiling == 0:
+        next_block = version <= self.ceiling + VERSION_BLOCK
+        if next_block or now - self._read_at >= self.refresh_s or self.ceiling == 0:
             self.ceiling = reserved_versions(self.path)
             self._read_at = now
         if not self.path.exists() or version <= self.ceiling:
