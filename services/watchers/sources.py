@@ -20,6 +20,7 @@ from pathlib import Path
 
 import zenoh
 
+from services.plumbing import wire
 from services.plumbing.rundir import RunDir
 from services.plumbing.transport import ROOT, Keys, open_session, subscribe, watch_alive
 from services.watchers.decode import EVAL_TOPIC, Record, decode_sample, read_recordings
@@ -129,17 +130,22 @@ class StatsStream:
             subscribe(session, f"{prefix}/metrics/eval", capacity=1024) if evals else None
         )
         self.alive_in = watch_alive(session, f"{prefix}/alive/**", history=True) if alive else None
+        self.rejects = wire.RejectCounter(log, what="stats message")
+        """Stats and evaluation messages dropped because they did not decode, by kind."""
 
     def drain(self, limit: int = 4096) -> list[tuple[str, Record | AliveChange]]:
         """(run, message) of what has arrived, without blocking: stats, evaluation results,
-        then liveliness changes; messages that fail to decode are left out."""
+        then liveliness changes; messages that fail to decode are left out (and counted in
+        `rejects`)."""
         out: list[tuple[str, Record | AliveChange]] = []
         for inbox in (self.stats_in, self.eval_in, self.alive_in):
             for sample in inbox.drain(limit=limit) if inbox is not None else ():
                 key = str(sample.key_expr)
                 run = _run_of(key)
                 alive = inbox is self.alive_in
-                message = _decode(sample, key, run, alive) if run is not None else None
+                message = None
+                if run is not None:
+                    message = _decode(sample, key, run, alive, self.rejects)
                 if message is not None:
                     out.append((run, message))
         return out
@@ -211,10 +217,12 @@ class ZenohFeed:
         self.session.close()
 
 
-def _decode(sample: zenoh.Sample, key: str, run: str, alive: bool) -> Record | AliveChange | None:
+def _decode(
+    sample: zenoh.Sample, key: str, run: str, alive: bool, rejects: wire.RejectCounter
+) -> Record | AliveChange | None:
     """A sample of run `run`: a liveliness change (`alive`), or a stats or evaluation message."""
     if not alive:
-        return decode_sample(key, sample.payload.to_bytes(), run)
+        return decode_sample(key, sample.payload.to_bytes(), run, rejects)
     try:
         role, sid = Keys(run).last_chunks(key, "alive")[:2]
     except ValueError:
