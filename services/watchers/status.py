@@ -6,6 +6,7 @@ The stats go through the one run model (`services.watchers.model`) and are drawn
 
 from __future__ import annotations
 
+import sys
 import time
 
 from services.plumbing.transport import Keys, Security, list_alive, open_session
@@ -62,7 +63,8 @@ def show_status(
     try:
         alive, model = collect_run(connect, run, wait_s, security)
     except Exception as err:  # zenoh.ZError: nothing listens at the endpoint (run stopped)
-        print(f"status: cannot reach {', '.join(connect)} (is the run still going?): {err}")
+        reason = f"cannot reach {', '.join(connect)} (is the run still going?): {err}"
+        print(f"status: {reason}", file=sys.stderr)
         return 1
     if as_json:
         stats = {name: service.values for name, service in model.services.items()}

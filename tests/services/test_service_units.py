@@ -275,7 +275,7 @@ def test_cli_mistakes_get_one_line_not_a_traceback(tmp_path):
     endpoint = local_endpoint()  # a free port nobody listens on any more
     (stopped / "launch.json").write_text(f'{{"run": "x", "endpoint": "{endpoint}"}}')
     done = run("status", "--run-dir", str(stopped), "--wait", "0.5")
-    assert done.returncode == 1 and "cannot reach" in done.stdout
+    assert done.returncode == 1 and "cannot reach" in done.stderr and not done.stdout
     cartpole = tmp_path / "cartpole"
     cartpole.mkdir()
     (cartpole / "config.toml").write_text(dump_toml(load_config(None, base="cartpole")))
