@@ -19,6 +19,7 @@ Run: ``deploy/venv-run python bench/ch7_demos.py [--demos 40] [--budget 0.1] [--
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -91,7 +92,11 @@ def main() -> None:
     parser.add_argument("--base-seed", type=int, default=3, help="protocol_sets(base_seed)")
     parser.add_argument("--set", action="append", default=[], help="config override")
     parser.add_argument("--cache", type=Path, default=Path("runs/ch7-demos"))
-    parser.add_argument("--out", type=Path, help="write the summary rows as JSON here")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="write the summary rows as JSON here (the in-run evaluations beside)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     console = Console()
@@ -105,6 +110,10 @@ def main() -> None:
     start = time.perf_counter()
     history = train(cfg, progress=False, prefill=prefill)
     console.print(f"trained {history.env_steps} steps in {time.perf_counter() - start:.0f} s")
+    if args.out is not None:
+        curve = args.out.with_suffix(".evals.json")
+        curve.parent.mkdir(parents=True, exist_ok=True)
+        curve.write_text(json.dumps(history.evals, indent=1, default=float))
     env = env_factory(cfg.env.id, cfg.env.kwargs)()
     net = build_eval_network(cfg, env.observation_space, int(env.action_space.n))
     net.load_state_dict(history.final_weights)
