@@ -222,7 +222,7 @@ def launch(
             from services.runners.access_cli import make_run_secrets
             from services.runners.spawn import router_hosts
 
-            folder = make_run_secrets(run_dir, cfg.actor.num_actors, router_hosts(backend))
+            folder = make_run_secrets(run_dir, cfg.actor.num_actors, router_hosts(backend, address))
             cfg = _load(config, [*overrides, *secrets_overrides(folder)], preset=preset)
     from services.runners.access_cli import credential_problems
     from services.runners.launch import launch as run_launch

@@ -11,6 +11,7 @@ line.
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -172,13 +173,33 @@ def make_spawner(
     return RaySpawner(cfg, run_dir, num_actors, address)
 
 
-def router_hosts(backend: str) -> tuple[str, ...]:
-    """Where services reach the router besides loopback (`--secure` names it in the router's
-    certificate): under Ray, this head's address, as `RaySpawner.router_host` finds it."""
+def router_hosts(backend: str, address: str = "auto") -> tuple[str, ...]:
+    """Where services reach the router besides loopback (`--secure` names them in the router's
+    certificate): under Ray, this head's address on the route to the cluster's `address`
+    (`HOST:PORT`), and the address Ray itself picks for this node.
+
+    Ray's own pick probes a public address and falls back to the host name's, which on a node
+    without a route out (a private network, a namespace) is not the address the cluster uses.
+    """
     if backend != "ray":
         return ()
     try:
         from ray.util import get_node_ip_address
     except ModuleNotFoundError:
         return ()  # `make_spawner` then says Ray is missing
-    return (get_node_ip_address(),)
+    hosts = [route_source(address), get_node_ip_address()]
+    return tuple(dict.fromkeys(host for host in hosts if host))
+
+
+def route_source(address: str) -> str | None:
+    """This machine's IPv4 address on the route to `address` (`HOST:PORT`; None for `auto`, a
+    name that does not resolve, or no route). A UDP socket's connect sends nothing."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return None
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect((host, int(port)))
+            return str(probe.getsockname()[0])
+    except OSError:
+        return None

@@ -11,10 +11,11 @@ import signal
 import subprocess
 import sys
 import uuid
+from pathlib import Path
 
 import pytest
 
-from tests.services.helpers import FAST, cli, wait_for
+from tests.services.helpers import FAST, cli, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -171,3 +172,124 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+def _ray_node(ns: str, args: list[str], log) -> subprocess.Popen:
+    """`ray start ... --block` in namespace `ns`: the node lives as long as this process."""
+    ray = str(Path(sys.executable).with_name("ray"))
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    argv = ["ip", "netns", "exec", ns, ray, "start", "--block", "--disable-usage-stats", *args]
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
+
+
+def _ray_nodes(ns: str, address: str) -> dict[str, str]:
+    """{node id: node address} of the live nodes of the cluster at `address`, seen from `ns`."""
+    script = (
+        f"import json, ray; ray.init(address={address!r}, logging_level='ERROR'); "
+        "alive = [n for n in ray.nodes() if n['Alive']]; "
+        "print(json.dumps({n['NodeID']: n['NodeManagerAddress'] for n in alive}))"
+    )
+    done = subprocess.run(
+        ["ip", "netns", "exec", ns, sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_a_ray_launch_places_the_actor_on_the_other_host_over_mtls(two_hosts, tmp_path):
+    """A Ray head in namespace a (replay, learner, evaluator, the router), a worker node in b
+    with the actor slots: `launch --backend ray --secure` puts the actor on b, its transitions
+    cross the veth link to replay through the TLS router, and the run reaches its budget."""
+    pytest.importorskip("ray")
+    a, b = two_hosts
+    address, budget = f"{HOST_A}:6390", 1500
+    temp = Path(f"/tmp/adfq-ray-{uuid.uuid4().hex[:6]}")  # short: Ray's socket paths are bounded
+    nodes = []
+    with open(tmp_path / "ray.log", "wb") as log:
+        nodes.append(
+            _ray_node(
+                a,
+                [
+                    "--head",
+                    "--node-ip-address",
+                    HOST_A,
+                    "--port",
+                    address.rsplit(":", 1)[1],
+                    "--num-cpus",
+                    "1",
+                    "--resources",
+                    '{"adfq_storage": 1}',
+                    "--include-dashboard",
+                    "false",
+                    "--temp-dir",
+                    str(temp),
+                ],
+                log,
+            )
+        )
+        try:
+            wait_for(lambda: _ray_nodes(a, address), 120, "the Ray head in namespace a")
+            nodes.append(
+                _ray_node(
+                    b,
+                    [
+                        "--address",
+                        address,
+                        "--node-ip-address",
+                        HOST_B,
+                        "--num-cpus",
+                        "1",
+                        "--resources",
+                        '{"adfq_actor": 1}',
+                    ],
+                    log,
+                )
+            )
+            found = wait_for(
+                lambda: len(n := _ray_nodes(a, address)) == 2 and n, 120, "the worker in b"
+            )
+            run_dir = tmp_path / "run"
+            launch = [
+                "ip",
+                "netns",
+                "exec",
+                a,
+                *cli("launch", "--run-dir", str(run_dir), "--backend", "ray", "--address"),
+                address,
+                "--secure",
+                "--actors",
+                "1",
+                "--preset",
+                "cartpole",
+                "--env",
+                "adfq/StochasticCartPole-v0",
+                "--steps",
+                str(budget),
+                *FAST,
+                "--set",
+                "learner.train_freq=4",
+            ]
+            done = subprocess.run(launch, capture_output=True, text=True, timeout=400)
+            assert done.returncode == 0, done.stderr[-3000:]
+            assert "step budget reached" in done.stderr
+            state = json.loads((run_dir / "launch.json").read_text())
+            placed = {name: found[s["node"]] for name, s in state["services"].items()}
+            assert placed["actor/0"] == HOST_B
+            assert {placed[n] for n in ("replay/0", "learner/0", "evaluator/0")} == {HOST_A}
+            replay = stats_records(run_dir, "replay")[-1]
+            assert budget <= replay["inserted"] < budget + 50 and replay["gaps"] == 0
+            assert state["endpoint"].startswith(f"tls/{HOST_A}:")  # every service joined over TLS
+            actor = stats_records(run_dir, "actor")[-1]
+            assert actor["version"] >= 1 and actor["rejected"] == 0  # weights crossed back to b
+        finally:
+            for node in reversed(nodes):
+                node.send_signal(signal.SIGTERM)
+            for node in nodes:
+                try:
+                    node.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    node.kill()
+            shutil.rmtree(temp, ignore_errors=True)

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from adfq.config import load_config
-from services.runners.spawn import BackendUnavailable, make_spawner
+from services.runners.spawn import BackendUnavailable, make_spawner, route_source, router_hosts
 
 pytestmark = pytest.mark.slow
 
@@ -43,3 +43,13 @@ def test_placement_puts_storage_services_and_a_cuda_learner_where_they_belong():
     enough = {"adfq_storage": 1.0, "adfq_actor": 4.0, "GPU": 1.0}
     assert missing_resources(enough, cuda, 4) == []
     assert len(missing_resources({"adfq_actor": 4.0}, cuda, 5)) == 3
+
+
+def test_the_router_certificate_names_this_host_on_the_route_to_the_cluster():
+    """`--secure` under Ray: the head's address as the cluster reaches it (here loopback), not
+    only Ray's guess from the host name; nothing for `auto` or a malformed address."""
+    pytest.importorskip("ray")
+    assert route_source("127.0.0.1:6379") == "127.0.0.1"
+    assert route_source("auto") is None and route_source("10.0.0.1:port") is None
+    assert router_hosts("ray", "127.0.0.1:6379")[0] == "127.0.0.1"
+    assert router_hosts("local", "127.0.0.1:6379") == ()
