@@ -14,7 +14,6 @@ Run: ``deploy/venv-run python bench/ray_launch.py [--steps 20000] [--actors 2] [
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 
 from services.plumbing.recording import read_messages, recording_files
 from services.plumbing.rundir import RunDir
+from services.runners.ray_sim import add_actor_node, storage_head
 
 
 def replay_rate(run_dir: Path) -> tuple[float, float]:
@@ -62,14 +62,9 @@ def main() -> None:
     parser.add_argument("--actors", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    from ray.cluster_utils import Cluster
-
     start = time.perf_counter()
-    head = {"num_cpus": 1, "resources": {"adfq_storage": 1}, "include_dashboard": False}
-    cluster = Cluster(initialize_head=True, head_node_args=head)
-    cluster.add_node(num_cpus=1, resources={"adfq_actor": args.actors})
-    cluster.wait_for_nodes()
+    cluster = storage_head()
+    add_actor_node(cluster, args.actors)
     cluster_s = time.perf_counter() - start
     results: dict[str, list[dict[str, float]]] = {"local": [], "ray": []}
     try:

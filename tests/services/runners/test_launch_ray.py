@@ -17,9 +17,8 @@ import pytest
 
 pytest.importorskip("ray")
 
-from ray.cluster_utils import Cluster  # noqa: E402
-
 from services.plumbing.rundir import RunDir  # noqa: E402
+from services.runners.ray_sim import add_actor_node, storage_head  # noqa: E402
 from services.watchers.status import collect_status  # noqa: E402
 from tests.services.helpers import FAST, cli, launch_state, start_launch, stats_records, wait_for  # noqa: E402
 
@@ -30,26 +29,12 @@ LIGHT = ["--set", "learner.train_freq=4", "--set", "evaluator.every_steps=500"]
 """Fewer updates and evaluations per step than FAST: the run is about placement and faults."""
 
 
-def _storage_head() -> Cluster:
-    """A simulated cluster of one head that offers `adfq_storage` (no actor slots)."""
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    head = {"num_cpus": 1, "resources": {"adfq_storage": 1}, "include_dashboard": False}
-    return Cluster(initialize_head=True, head_node_args=head)
-
-
-def _actor_node(made: Cluster, slots: int):
-    """A node of `made` with `slots` `adfq_actor` slots, once the cluster sees it."""
-    node = made.add_node(num_cpus=1, resources={"adfq_actor": slots})
-    made.wait_for_nodes()
-    return node
-
-
 @pytest.fixture(scope="module")
 def cluster():
     """A head with `adfq_storage` and a worker node with 2 `adfq_actor` slots; their node ids."""
-    made = _storage_head()
+    made = storage_head()
     try:
-        worker = _actor_node(made, 2)
+        worker = add_actor_node(made, 2)
         yield made.address, made.head_node.node_id, worker.node_id
     finally:
         made.shutdown()
@@ -212,9 +197,9 @@ def test_a_killed_ray_launcher_leaves_no_service_and_resume_finishes_the_budget(
 def test_a_killed_node_s_actors_come_back_on_another_node_with_slots(tmp_path):
     """kill -9 of a worker node (its raylet and workers, so its hosts and their services): the
     launcher restarts its actors, and Ray places them on a node that still offers slots."""
-    made = _storage_head()
+    made = storage_head()
     try:
-        doomed = _actor_node(made, 1)
+        doomed = add_actor_node(made, 1)
         run_dir = tmp_path / "run"
         run_dir.parent.mkdir(exist_ok=True)
         proc = start_launch(run_dir, *_ray_args(made.address, 1, "--minutes", "4"))
@@ -226,7 +211,7 @@ def test_a_killed_node_s_actors_come_back_on_another_node_with_slots(tmp_path):
 
             wait_for(lambda: "0" in (replay_stats() or {}).get("actors", {}), 120, "inserts")
             assert launch_state(run_dir)["services"]["actor/0"]["node"] == doomed.node_id
-            spare = _actor_node(made, 1)
+            spare = add_actor_node(made, 1)
             made.remove_node(doomed, allow_graceful=False)
 
             def moved():
