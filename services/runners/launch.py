@@ -57,6 +57,8 @@ BACKOFF_START_S = 1.0
 BACKOFF_MAX_S = 30.0
 DRAIN_STALL_S = 15.0
 """At the end of a budget, how long the learner may make no progress before it is stopped."""
+DRAIN_SETTLE_S = 2.0
+"""How long a learner that replay has served in full may stay put before it counts as done."""
 
 
 @dataclass
@@ -401,7 +403,10 @@ class Launcher:
         """After the actors stopped on budget: let the learner make the updates it is owed.
 
         With the rate limiter on, the learner trails the actors by up to the limiter's window;
-        waiting here makes a distributed run end with the inline trainer's update count.
+        waiting here makes a distributed run end with the inline trainer's update count. A
+        learner restarted from a checkpoint redid updates whose samples replay had already
+        served to the one killed; it is done when replay has served every sample the schedule
+        allows and its step stays put for `DRAIN_SETTLE_S`.
         """
         learner = self._by_name["learner/0"]
         last_step, last_progress = -1, time.monotonic()
@@ -413,6 +418,14 @@ class Launcher:
                 return
             if step > last_step:
                 last_step, last_progress = step, time.monotonic()
+            elif self._all_served(owed) and time.monotonic() - last_progress > DRAIN_SETTLE_S:
+                print(
+                    f"[launch] learner done at step {step}: replay served all {owed} updates' "
+                    f"samples ({owed - step} went to a learner before its restart)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return
             elif time.monotonic() - last_progress > DRAIN_STALL_S:
                 print(
                     f"[launch] learner stalled at step {step} of {owed} owed; stopping it",
@@ -421,6 +434,10 @@ class Launcher:
                 )
                 return
             time.sleep(0.2)
+
+    def _all_served(self, owed: int) -> bool:
+        """Replay has served the samples of `owed` updates (the limiter grants no more)."""
+        return self.model.replay().sampled >= owed * self.cfg.learner.batch_size
 
     def status_line(self) -> str:
         """The run in one line (`services.watchers.console.status_line`)."""

@@ -332,3 +332,28 @@ def test_a_learner_killed_early_comes_back_with_higher_versions(tmp_path):
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 0
+
+
+def test_a_run_whose_learner_was_killed_ends_its_budget_without_a_stall(tmp_path):
+    """The restarted learner redoes updates whose samples went to the killed one, so it never
+    reaches the count the inserts owe: the launch ends once replay has served every sample,
+    not after the stall timeout with the learner stopped."""
+    slow_checkpoints = ["--set", "learner.checkpoint_every_s=3000"]
+    slow_checkpoints += ["--set", "learner.checkpoint_every_updates=1000000"]
+    run_dir, proc = launch_cartpole(tmp_path, 1, "--steps", "5000", *FAST, *slow_checkpoints)
+    try:
+        state = wait_for(lambda: launch_state(run_dir), 60, "launch.json")
+        wait_for(
+            lambda: ((_stats(state, "learner/0") or {}).get("step") or 0) > 300,
+            120,
+            "the learner's first few hundred updates",
+        )
+        _kill_and_await_restart(run_dir, state, "learner/0", signal.SIGKILL, 40)
+        assert proc.wait(timeout=300) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    log = (run_dir.parent / f"{run_dir.name}-launch.log").read_text()
+    assert "step budget reached" in log
+    assert "stalled" not in log, log[-2000:]
+    assert "learner done at step" in log and "went to a learner before its restart" in log
