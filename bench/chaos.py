@@ -355,6 +355,8 @@ def run_launch(run_dir: Path, argv: list[str], minutes: float, chaos: Chaos | No
     stop = launcher_said(log, "stopping:", "(the launcher printed no stop line)")
     drain = launcher_said(log, "learner stalled", "made the updates owed")
     drain = drain if drain.startswith("made") else f"stalled {drain}"
+    if drain.startswith("made") and (done := launcher_said(log, "learner done", "")):
+        drain = f"done {done}"  # a restarted learner: replay served every sample
     return RunResult(run_dir, proc.returncode, stop, drain, services, records, kills)
 
 
