@@ -54,6 +54,17 @@ def two_hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def _stop(procs: list[subprocess.Popen], timeout: float) -> None:
+    """SIGTERM in reverse start order, then wait for each (kill -9 after `timeout` s)."""
+    for proc in reversed(procs):
+        proc.send_signal(signal.SIGTERM)
+    for proc in procs:
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def _in(ns: str, argv: list[str], log) -> subprocess.Popen:
     return subprocess.Popen(
         ["ip", "netns", "exec", ns, *argv], stdout=log, stderr=subprocess.STDOUT
@@ -165,13 +176,7 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
         assert s["stats"]["replay/0"]["gaps"] == 0 and s["stats"]["replay/0"]["rejected"] == 0
         assert s["stats"]["actor/0"]["rejected"] == 0  # no forged weights reached the actor
     finally:
-        for proc in reversed(procs):
-            proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        _stop(procs, 30)
 
 
 def _ray_node(ns: str, args: list[str], log) -> subprocess.Popen:
@@ -285,11 +290,5 @@ def test_a_ray_launch_places_the_actor_on_the_other_host_over_mtls(two_hosts, tm
             actor = stats_records(run_dir, "actor")[-1]
             assert actor["version"] >= 1 and actor["rejected"] == 0  # weights crossed back to b
         finally:
-            for node in reversed(nodes):
-                node.send_signal(signal.SIGTERM)
-            for node in nodes:
-                try:
-                    node.wait(timeout=60)
-                except subprocess.TimeoutExpired:
-                    node.kill()
+            _stop(nodes, 60)
             shutil.rmtree(temp, ignore_errors=True)
