@@ -31,7 +31,8 @@ Constructor options (all envs): ``num_targets``, ``map_name`` (``"empty"``, ``"t
 noise), ``v_max``, ``a2b``/``b2t`` (initial distance ranges), ``blocked`` (None, True, False),
 ``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``collision_penalty`` (what
 a step into an obstacle costs in chapter 7's reward, below ``min(0, r)``; 1 as the author's code),
-``render_mode``; ATTN
+``reward_scale`` (chapter 7's reward, penalty included, times this; 1 as the thesis: a probe of
+how the learners' scale-dependent settings meet |Q| ~ 200), ``render_mode``; ATTN
 also ``side_patch_ahead`` (metres forward of the left/right visit patches' centres, see
 :func:`envs.tracking.visitmap.patch_centres`).
 ``reset(options=...)`` accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
@@ -123,6 +124,7 @@ class TrackingEnv(gym.Env):
         repulsion_squared: bool = False,
         side_patch_ahead: float = 0.0,
         collision_penalty: float = 1.0,
+        reward_scale: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
         if int(num_targets) < 1:
@@ -156,6 +158,9 @@ class TrackingEnv(gym.Env):
         if not 0.0 <= collision_penalty <= 1000.0:
             raise ValueError(f"collision_penalty: must be in [0, 1000] (got {collision_penalty})")
         self.collision_penalty = float(collision_penalty)
+        if not 0.0 < reward_scale <= 100.0:
+            raise ValueError(f"reward_scale: must be in (0, 100] (got {reward_scale})")
+        self.reward_scale = float(reward_scale)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: must be None or 'rgb_array' (got {render_mode!r})")
         self.render_mode = render_mode
@@ -350,7 +355,7 @@ class TrackingEnv(gym.Env):
             r = 0.1 * float(np.mean(-logdet_post))
             if collision:
                 r = min(0.0, r) - self.collision_penalty
-            return r
+            return r * self.reward_scale
         o_r, _ = scan.closest()
         p = min(1.0, 0.25 / (o_r * o_r)) if o_r < SENSOR_RANGE else 0.0
         if not self.observed.any():

@@ -128,6 +128,23 @@ def test_collision_penalty_is_what_a_step_into_a_wall_costs_below_min_0_r():
         TargetTrackingV1Env(map_name="empty", collision_penalty=-1.0)
 
 
+def test_reward_scale_multiplies_chapter7_reward_and_penalty_and_nothing_else():
+    steps = {}
+    for scale in (1.0, 0.01):
+        env = TargetTrackingV1Env(map_name="empty", reward_scale=scale)
+        env.reset(seed=0)
+        env.agent[:] = (1.5, 30.0, math.pi)
+        wall = env.step(4)  # into the wall: the penalty is scaled too
+        free = env.step(2)
+        steps[scale] = (wall, free, env.belief.logdet().copy())
+    (wall1, free1, logdet1), (wall2, free2, logdet2) = steps[1.0], steps[0.01]
+    assert wall1[4]["collision"] and wall2[4]["collision"]
+    assert wall2[1] == pytest.approx(0.01 * wall1[1]) and free2[1] == pytest.approx(0.01 * free1[1])
+    assert (free1[0] == free2[0]).all() and (logdet1 == logdet2).all()  # the episode is the same
+    with pytest.raises(ValueError, match="reward_scale"):
+        TargetTrackingV1Env(map_name="empty", reward_scale=0.0)
+
+
 def test_chapter7_reward_without_observation_is_from_the_prediction():
     env = TargetTrackingV1Env(map_name="empty", a2b=(15, 20), b2t=(0, 3), freeze_until_seen=True)
     _, info = env.reset(seed=3)
