@@ -105,11 +105,18 @@ def test_targets_frozen_until_first_seen():
     assert not np.array_equal(moving.targets, before)
 
 
-def test_collision_attempt_keeps_position_and_penalises():
-    env = TargetTrackingV1Env(map_name="empty")
+def _facing_the_west_wall(**options) -> TargetTrackingV1Env:
+    """An empty-map env whose agent faces the west border wall 1.5 m away: action 4 (2 m/s
+    straight) would end 0.5 m from it, a collision attempt."""
+    env = TargetTrackingV1Env(map_name="empty", **options)
     env.reset(seed=0)
-    env.agent[:] = (1.5, 30.0, math.pi)  # facing the west border wall, 1.5 m away
-    _, r, _, _, info = env.step(4)  # 2 m/s straight: would end 0.5 m from the wall
+    env.agent[:] = (1.5, 30.0, math.pi)
+    return env
+
+
+def test_collision_attempt_keeps_position_and_penalises():
+    env = _facing_the_west_wall()
+    _, r, _, _, info = env.step(4)
     assert info["collision"] and info["num_collisions"] == 1
     assert tuple(env.agent[:2]) == (1.5, 30.0)
     assert r <= -1.0
@@ -118,9 +125,7 @@ def test_collision_attempt_keeps_position_and_penalises():
 def test_collision_penalty_is_what_a_step_into_a_wall_costs_below_min_0_r():
     rewards = {}
     for penalty in (1.0, 10.0):
-        env = TargetTrackingV1Env(map_name="empty", collision_penalty=penalty)
-        env.reset(seed=0)
-        env.agent[:] = (1.5, 30.0, math.pi)
+        env = _facing_the_west_wall(collision_penalty=penalty)
         _, rewards[penalty], _, _, info = env.step(4)
         assert info["collision"]
     assert rewards[10.0] == pytest.approx(rewards[1.0] - 9.0)
@@ -131,9 +136,7 @@ def test_collision_penalty_is_what_a_step_into_a_wall_costs_below_min_0_r():
 def test_reward_scale_multiplies_chapter7_reward_and_penalty_and_nothing_else():
     steps = {}
     for scale in (1.0, 0.01):
-        env = TargetTrackingV1Env(map_name="empty", reward_scale=scale)
-        env.reset(seed=0)
-        env.agent[:] = (1.5, 30.0, math.pi)
+        env = _facing_the_west_wall(reward_scale=scale)
         wall = env.step(4)  # into the wall: the penalty is scaled too
         free = env.step(2)
         steps[scale] = (wall, free, env.belief.logdet().copy())
