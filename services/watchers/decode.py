@@ -54,18 +54,13 @@ def eval_record(role: str, service_id: str, time_ns: int, values: dict[str, Any]
     return Record("eval", role, service_id, time_ns, values)
 
 
-def decode_sample(
-    key: str, payload: bytes, run: str, rejects: wire.RejectCounter | None = None
-) -> Record | None:
+def decode_sample(key: str, payload: bytes, run: str, rejects: wire.RejectCounter) -> Record | None:
     """A Zenoh sample of run `run` on `.../stats/**` or `.../metrics/eval` (None: rejected,
     and counted in `rejects`, which logs the first of each kind)."""
     try:
         msg = wire.decode(payload, wire.Stats, run)
     except wire.WireError as err:
-        if rejects is not None:
-            rejects.reject(err, source=key)
-        else:
-            log.debug("%s: rejected (%s)", key, err)
+        rejects.reject(err, source=key)
         return None
     make = eval_record if key.endswith("/metrics/eval") else stats_record
     return make(msg.role, msg.service_id, msg.time_ns, msg.values)
