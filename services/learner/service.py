@@ -35,7 +35,7 @@ from tensordict import TensorDict
 
 from envs import env_spaces
 from services.learner.core import LearnerCore
-from services.plumbing import wire
+from services.plumbing import usage, wire
 from services.plumbing.atomic import load_latest, previous_path
 from services.plumbing.runtime import Endpoints, ServiceShell, run_service
 from services.plumbing.stats import LearnerStats
@@ -255,7 +255,7 @@ class LearnerService:
         self._last_checkpoint = time.monotonic()
         self._metrics: dict = {}
         self._lags: list[int] = []
-        self._rate = (time.monotonic(), self.core.step)
+        self._rate = (time.monotonic(), self.core.step, usage.cpu_seconds())
         self.idle_s = 0.0
 
     def publish_weights(self) -> None:
@@ -327,8 +327,10 @@ class LearnerService:
 
     def _stats(self) -> LearnerStats:
         now = time.monotonic()
-        t0, step0 = self._rate
-        self._rate = (now, self.core.step)
+        t0, step0, cpu0 = self._rate
+        cpu = usage.cpu_seconds()
+        self._rate = (now, self.core.step, cpu)
+        updates = self.core.step - step0
         lags, self._lags = self._lags, []
         scalars = {
             k: v for k, v in self._metrics.items() if isinstance(v, int | float) and k != "step"
@@ -338,7 +340,8 @@ class LearnerService:
                 **scalars,
                 "step": self.core.step,
                 "version": self.core.version,
-                "updates_per_s": round((self.core.step - step0) / max(now - t0, 1e-6), 2),
+                "updates_per_s": round(updates / max(now - t0, 1e-6), 2),
+                "cpu_per_update_ms": round(1e3 * (cpu - cpu0) / updates, 2) if updates else None,
                 **_lag_summary(lags),
                 "queued_batches": self.prefetch.queue.qsize(),
                 "not_ready": self.prefetch.not_ready,

@@ -23,7 +23,7 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 
 from adfq.config import RunConfig, load_config
-from services.plumbing import wire
+from services.plumbing import usage, wire
 from services.plumbing.access import session_security
 from services.plumbing.certs import identity
 from services.plumbing.recording import Recorder
@@ -189,7 +189,8 @@ class ServiceShell:
         return time.monotonic() - self._last_stats >= self._stats_every
 
     def publish_stats(self, stats: ServiceStats) -> None:
-        """Publish and record a stats snapshot (adds uptime and rejected-message counts).
+        """Publish and record a stats snapshot (adds uptime, CPU seconds, resident memory and
+        rejected-message counts).
 
         Once a second, so it is also where a superseded service notices and stops.
         """
@@ -199,6 +200,8 @@ class ServiceShell:
         values = {
             **publish_values(stats),
             "uptime_s": round(self._last_stats - self.started, 3),
+            "cpu_s": round(usage.cpu_seconds(), 3),
+            "rss_mb": round(usage.rss_bytes() / 2**20, 1),
             "rejected": self.rejects.total,
             "rejected_by_kind": self.rejects.counts,
         }

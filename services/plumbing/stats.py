@@ -34,6 +34,10 @@ class ServiceStats(BaseModel):
     model_config = ConfigDict(extra="allow")
 
     uptime_s: float | None = None
+    cpu_s: float | None = None
+    """CPU seconds (user + system) of the service's process so far."""
+    rss_mb: float | None = None
+    """Resident memory of the service's process, MiB."""
     rejected: int = 0
     rejected_by_kind: dict[str, int] = Field(default_factory=dict)
 
@@ -93,6 +97,9 @@ class LearnerStats(ServiceStats):
     step: int = 0
     version: int = 0
     updates_per_s: float | None = None
+    cpu_per_update_ms: float | None = None
+    """The process's CPU time per update over the last stats window (every thread: update,
+    sample decode, weight sending), the figure to set beside `bench/learner_step.py`."""
     loss: float | None = None
     q_mean: float | None = None
     sigma_mean: float | None = None

@@ -67,7 +67,7 @@ def cells(stats: ServiceStats, learner_version: int | None = None) -> tuple[str,
         return (
             f"{fmt(stats.updates_per_s)} updates/s",
             f"step {stats.step}  version {stats.version}  loss {fmt(stats.loss)}  "
-            f"lag {fmt(stats.policy_lag)}",
+            f"lag {fmt(stats.policy_lag)}  cpu {fmt(stats.cpu_per_update_ms)} ms/update",
         )
     if isinstance(stats, EvaluatorStats):
         return f"{stats.evaluations} evals", f"last return {fmt(stats.last_return_mean)}"
@@ -88,6 +88,15 @@ def service_cells(model: RunModel, name: str) -> tuple[str, str]:
     learner = model.services.get("learner/0")
     version = learner.model.version if learner and isinstance(learner.model, LearnerStats) else None
     return cells(stats, version)
+
+
+def usage_cell(model: RunModel, name: str) -> str:
+    """What service `name` costs: its process's CPU seconds so far and resident memory."""
+    service = model.services.get(name)
+    stats = service.model if service is not None else None
+    if stats is None or (stats.cpu_s is None and stats.rss_mb is None):
+        return "-"
+    return f"{fmt(stats.cpu_s, 4)} s  {fmt(stats.rss_mb, 4)} MB"
 
 
 def eval_summary(model: RunModel) -> str:
@@ -129,10 +138,12 @@ def launch_table(model: RunModel, title: str, rows: list[tuple[str, str, int]], 
     from rich.table import Table
 
     table = Table(title=title, expand=False)
-    for column in ("service", "state", "restarts", "throughput", "details"):
+    for column in ("service", "state", "restarts", "throughput", "details", "cpu, memory"):
         table.add_column(column)
     for name, state, restarts in rows:
-        table.add_row(name, state, str(restarts), *service_cells(model, name))
+        table.add_row(
+            name, state, str(restarts), *service_cells(model, name), usage_cell(model, name)
+        )
     table.caption = f"last eval: {eval_summary(model)}{refusals(model)}   {reason}"
     return table
 
@@ -142,7 +153,7 @@ def status_table(model: RunModel, alive: list[str]):
     from rich.table import Table
 
     table = Table(title=f"run {model.run}")
-    for column in ("service", "alive", "throughput", "details"):
+    for column in ("service", "alive", "throughput", "details", "cpu, memory"):
         table.add_column(column)
     for name in sorted(set(alive) | set(model.services)):
         service = model.services.get(name)
@@ -150,7 +161,7 @@ def status_table(model: RunModel, alive: list[str]):
             shown = ("", "stats do not fit this version's model")
         else:
             shown = service_cells(model, name)
-        table.add_row(name, "yes" if name in alive else "no", *shown)
+        table.add_row(name, "yes" if name in alive else "no", *shown, usage_cell(model, name))
     return table
 
 

@@ -72,6 +72,8 @@ STAT_CHARTS = (
     Chart("lag", "policy lag", "time", "versions"),
     Chart("loss", "learner loss", "time", "loss"),
     Chart("beliefs", "Q-beliefs: mean \u03bc and mean \u03c3 of the batch", "time", "value"),
+    Chart("learner_cpu", "learner CPU time per update", "time", "ms"),
+    Chart("memory", "resident memory per service", "time", "MiB"),
 )
 """The charts of service stats, in page order (evaluation charts come first, `eval/<key>`)."""
 
@@ -87,6 +89,11 @@ STAT_SERIES = (
     ("learner", "loss", "loss", "loss"),
     ("learner", "q_mean", "beliefs", "mean \u03bc"),
     ("learner", "sigma_mean", "beliefs", "mean \u03c3"),
+    ("learner", "cpu_per_update_ms", "learner_cpu", "ms/update"),
+    ("actor", "rss_mb", "memory", "actor {id}"),
+    ("replay", "rss_mb", "memory", "replay"),
+    ("learner", "rss_mb", "memory", "learner"),
+    ("evaluator", "rss_mb", "memory", "evaluator"),
 )
 """(role, stats key, chart id, series label with `{id}` for the service id); every key is a
 field of the role's stats model (`services.plumbing.stats`)."""

@@ -95,6 +95,14 @@ def test_launch_two_actors_runs_to_its_budget(tmp_path):
     assert replay[-1]["inserted"] >= 2500 and replay[-1]["rejected"] == 0
     learner = stats_records(run_dir, "learner")
     assert learner[-1]["version"] > 1 and learner[-1]["step"] > 0
+    # What each service cost: its process's CPU seconds (never falling) and resident memory.
+    for role in ("actor", "replay", "learner", "evaluator"):
+        last = stats_records(run_dir, role)[-1]
+        assert 0 < last["cpu_s"] and 50 < last["rss_mb"] < 8000, (role, last)
+    cpu = [s["cpu_s"] for s in learner]
+    assert cpu == sorted(cpu)
+    per_update = [s["cpu_per_update_ms"] for s in learner if s.get("cpu_per_update_ms")]
+    assert per_update and all(0 < ms < 1000 for ms in per_update), per_update
     for actor_id in ("0", "1"):
         actor = [s for s in stats_records(run_dir, "actor") if str(s["actor_id"]) == actor_id]
         assert actor[-1]["swaps"] >= 2, "the actor never switched weights versions"
