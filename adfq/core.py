@@ -13,27 +13,25 @@ exactly: mu*_b is the root of the strictly increasing function
 so, with the competing targets t_b' sorted in descending order, the active set
 is the top-k of them for the first k whose linear root mu_k is not below the
 (k+1)-th target (an interval search over the sorted targets, no iteration).
-The search runs for every component at once on [B, A, A+1] tensors of exact cumsums,
-in chunks of rows so that the cost per transition does not grow with B. With two actions
-each component has one competitor and the same arithmetic needs no sort and no search
-(`_mixture_two`, bit-identical, half the time of a small batch).
+The search walks the sorted targets once per component, adding one competitor at a time
+(O(A^2) per transition).
 
-The arithmetic runs in numpy on the CPU, behind a torch interface (tensors in, tensors out on
-the input's device). A learner's batch is small (B = 32, A = 2 for CartPole: 64 numbers per
-tensor) and the update is about 80 elementwise operations, so the cost is all per-operation
-overhead: 1.5-2 us per small torch op against about 0.5 us per numpy ufunc, which halves a
-call at two actions (bench/adfq_update.py). The author's code also computed the ADFQ targets
-in numpy. Only the interval search over the [b, A, A+1] intermediates (A > 2) runs in torch,
-on views of the same arrays, where its vectorised kernels beat numpy's. A CUDA learner pays
-one small copy to the host and back per update.
+The arithmetic is one compiled loop over the rows (numba, `_posterior_rows`), behind a torch
+interface (tensors in, tensors out on the input's device). A learner's batch is small (B = 32)
+and the update is about 80 elementwise operations per row, so vectorised numpy or torch spend
+nearly all their time in per-operation overhead (0.5-2 us per op): at B = 32, A = 12 the loop
+takes about 20 us where the vectorised search took about 300 (bench/adfq_update.py). It is
+compiled on first use and cached beside this file. The author's code computed the ADFQ targets
+in numpy too. A CUDA learner pays one small copy to the host and back per update.
 
 `fast_adfq_update` is Fast ADFQ (Eq 4.31): the same IVW components mubar_b,
 varbar_b, weighted by c_b * nu_b instead of the peak heights k*_b.
 
 Decisions on edge cases (not all are in the thesis):
 - All arithmetic runs in float64 whatever the input dtype; results are cast
-  back. Log-weights reach ~1e9-1e16 in magnitude when variances are tiny, so
-  weights are normalised in log space (softmax of log-weights).
+  back. Ties between TD targets keep action order (a stable sort). Log-weights
+  reach ~1e9-1e16 in magnitude when variances are tiny, so weights are
+  normalised in log space (softmax of log-weights).
 - `var_floor` (default 1e-10, the thesis's bound of section 4.7.1) bounds the
   stored variances: the prior and next-state variances on input and the
   posterior variance on output, so a belief never collapses to a point. It is
@@ -63,13 +61,11 @@ Decisions on edge cases (not all are in the thesis):
 
 from __future__ import annotations
 
-import functools
 import math
-from typing import NamedTuple
 
+import numba
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 __all__ = [
     "adfq_update",
@@ -86,22 +82,215 @@ TERMINAL_VAR = 1e-3
 # below any configured floor so it never moves a mean where gamma^2 var' is representable.
 _MIN_INTERNAL_VAR = 1e-30
 _LOG_2PI = math.log(2.0 * math.pi)
-# Rows per chunk of the mixture: about this many entries of its [b, A, A+1] intermediates
-# (measured best of 2^13 .. 2^17 on a 2 MiB-L2 core, bench/adfq_update.py).
-_CHUNK_ELEMENTS = 1 << 16
 _F64 = np.float64
-_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+_NUMPY_DTYPES: dict[torch.dtype, type[np.floating]] = {
+    torch.float32: np.float32,
+    torch.float64: np.float64,
+}
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
+# ----------------------------------------------------------------------- the compiled rows
+@_jit
+def _row_terms(
+    mu, s, means, spreads, rho, r, g, noise, var_floor, sort, order, t, v, varbar, mubar, logc
+):
+    """One transition's per-next-action terms, in descending order of the TD target when
+    `sort` (stable: ties keep action order), else in action order; `order[k]` is the action
+    at position k. t = r + gamma mu' and v = gamma^2 var' (var' floored; `spreads` are the
+    variances, or with `rho` the network's rho = -log sigma), then Eq 4.25-4.26: varbar, mubar
+    (the inverse-variance average of the prior and the noisy target) and log c_b."""
+    num_actions = means.shape[0]
+    for k in range(num_actions):
+        order[k] = k
+        t[k] = r + g * means[k]
+    if sort:
+        for k in range(1, num_actions):
+            index, key = order[k], t[k]
+            j = k - 1
+            while j >= 0 and t[j] < key:
+                t[j + 1], order[j + 1] = t[j], order[j]
+                j -= 1
+            t[j + 1], order[j + 1] = key, index
+    for k in range(num_actions):
+        spread = float(spreads[order[k]])
+        var = math.exp(-2.0 * spread) if rho else spread
+        v[k] = max(g * g * max(var, var_floor), _MIN_INTERNAL_VAR)
+        vw = v[k] + noise
+        joint = s + vw
+        varbar[k] = s * vw / joint
+        mubar[k] = varbar[k] * (mu / s + t[k] / vw)
+        logc[k] = -0.5 * (_LOG_2PI + math.log(joint)) - 0.5 * (t[k] - mu) ** 2 / joint
+
+
+@_jit
+def _row_mixture(t, v, mubar, varbar, logc, mu_star, var_star, log_k):
+    """The components of Eq 4.20 for targets in descending order: mu*_p (the root of Eq 4.18),
+    its variance and log k*_p (Eq 4.19), per position p.
+
+    The competitors above the root are the sorted positions j < c other than p for the first
+    candidate c whose linear root is not below the next target t_c (phi is increasing)."""
+    num_actions = t.shape[0]
+    for p in range(num_actions):
+        prec_bar = 1.0 / varbar[p]
+        mubar_prec = mubar[p] * prec_bar
+        sum_prec, sum_t_prec = 0.0, 0.0
+        active, root, den = num_actions, 0.0, prec_bar
+        for c in range(num_actions + 1):
+            if c == p:
+                continue
+            den = prec_bar + sum_prec
+            root = (mubar_prec + sum_t_prec) / den
+            if c == num_actions or root >= t[c]:
+                active = c
+                break
+            sum_prec += 1.0 / v[c]
+            sum_t_prec += t[c] / v[c]
+        penalty = 0.0
+        for j in range(active):
+            if j != p:
+                penalty += (t[j] - root) ** 2 / v[j]
+        mu_star[p] = root
+        var_star[p] = 1.0 / den
+        log_k[p] = (
+            logc[p]
+            + 0.5 * (math.log(var_star[p]) - math.log(varbar[p]))
+            - 0.5 * (root - mubar[p]) ** 2 / varbar[p]
+            - 0.5 * penalty
+        )
+
+
+@_jit
+def _row_softmax(log_w, w):
+    """Normalised weights `w` of unnormalised log-weights."""
+    top = log_w.max()
+    for k in range(log_w.shape[0]):
+        w[k] = math.exp(log_w[k] - top)
+    w /= w.sum()
+
+
+@_jit
+def _row_moments(means, variances, log_w, w):
+    """Mean and variance of a Gaussian mixture with unnormalised log-weights, as
+    sum w (var + (mean - m)^2) (Eq 4.22 without its cancellation)."""
+    _row_softmax(log_w, w)
+    m = 0.0
+    for k in range(means.shape[0]):
+        m += w[k] * means[k]
+    var = 0.0
+    for k in range(means.shape[0]):
+        var += w[k] * (variances[k] + (means[k] - m) ** 2)
+    return m, var
+
+
+@_jit
+def _terminal(mu, s, r, obs_var):
+    """The Gaussian product of the prior with N(r, obs_var): (mean, var)."""
+    var = s * obs_var / (s + obs_var)
+    return var * (mu / s + r / obs_var), var
+
+
+@_jit
+def _posterior_rows(
+    mu, spread, means, spreads, rho, r, g, terminal, noise, var_floor, terminal_var, fast, eps,
+    out,
+):  # fmt: skip
+    """The posterior of every row into `out`: ADFQ (Eq 4.16-4.22), or with `fast` Fast ADFQ
+    (Eq 4.31; eps < 0 stands for the limit eps -> 0). The prior's and next actions' spreads
+    are variances, `out` [B, 2] the mean and variance; or with `rho` the network's rho =
+    -log sigma, `out` [B, 3] the mean, rho and sigma. Variances are floored at `var_floor`
+    on input and output."""
+    rows, num_actions = means.shape
+    order = np.empty(num_actions, np.int64)
+    scratch = np.empty((9, num_actions))
+    t, v, varbar, mubar, logc = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    mu_star, var_star, log_k, w = scratch[5], scratch[6], scratch[7], scratch[8]
+    for i in range(rows):
+        m, r_i, noise_i = float(mu[i]), float(r[i]), float(noise[i])
+        s = math.exp(-2.0 * float(spread[i])) if rho else float(spread[i])
+        s = max(s, var_floor)
+        if terminal[i]:
+            mean, var = _terminal(m, s, r_i, terminal_var + noise_i)
+        else:
+            _row_terms(
+                m, s, means[i], spreads[i], rho, r_i, float(g[i]), noise_i, var_floor, not fast,
+                order, t, v, varbar, mubar, logc,
+            )  # fmt: skip
+            if fast:
+                _fast_log_weights(t, mubar, logc, eps, log_k)
+                mean, var = _row_moments(mubar, varbar, log_k, w)
+            else:
+                _row_mixture(t, v, mubar, varbar, logc, mu_star, var_star, log_k)
+                mean, var = _row_moments(mu_star, var_star, log_k, w)
+        var = max(var, var_floor)
+        out[i, 0] = mean
+        if rho:
+            out[i, 1] = -0.5 * math.log(var)
+            out[i, 2] = math.sqrt(var)
+        else:
+            out[i, 1] = var
+
+
+@_jit
+def _fast_log_weights(t, mubar, logc, eps, log_w):
+    """log(c_b nu_b) of Eq 4.31: nu_b = eps where mubar_b lies below the largest competing
+    target (b+ for b != b+, the second largest for b+), else 1. eps < 0: the limit eps -> 0,
+    which drops those components unless every one is below."""
+    num_actions = t.shape[0]
+    best = 0
+    for k in range(1, num_actions):
+        if t[k] > t[best]:
+            best = k
+    second = -math.inf
+    for k in range(num_actions):
+        if k != best:
+            second = max(second, t[k])
+    below = 0
+    for k in range(num_actions):
+        threshold = second if k == best else t[best]
+        log_w[k] = -math.inf if mubar[k] < threshold else 0.0
+        if log_w[k] < 0.0:
+            below += 1
+    for k in range(num_actions):
+        if log_w[k] < 0.0:
+            if eps > 0.0:
+                log_w[k] = math.log(eps)
+            elif below == num_actions:
+                log_w[k] = 0.0
+        log_w[k] += logc[k]
+
+
+@_jit
+def _mixture_rows(mu, var, means, nvars, r, g, noise, var_floor, mu_out, var_out, weight_out):
+    """The components (mu*_b, var*_b, w*_b) of Eq 4.20 of every row, in action order."""
+    rows, num_actions = means.shape
+    order = np.empty(num_actions, np.int64)
+    scratch = np.empty((9, num_actions))
+    t, v, varbar, mubar, logc = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    mu_star, var_star, log_k, w = scratch[5], scratch[6], scratch[7], scratch[8]
+    for i in range(rows):
+        s = max(float(var[i]), var_floor)
+        _row_terms(
+            float(mu[i]), s, means[i], nvars[i], False, float(r[i]), float(g[i]),
+            float(noise[i]), var_floor, True, order, t, v, varbar, mubar, logc,
+        )  # fmt: skip
+        _row_mixture(t, v, mubar, varbar, logc, mu_star, var_star, log_k)
+        _row_softmax(log_k, w)
+        for k in range(num_actions):
+            b = order[k]
+            mu_out[i, b], var_out[i, b], weight_out[i, b] = mu_star[k], var_star[k], w[k]
+
+
+# ------------------------------------------------------------------ the torch interface
 _Values = torch.Tensor | np.ndarray
-"""What `_prepare` reads: the public functions' tensors, or arrays they derived from them."""
+_HOST_DTYPES = (np.float32, np.float64)
 
 
-def _array(x: _Values) -> np.ndarray:
-    """`x` as a float64 numpy array on the CPU (shares memory when it already is one)."""
-    if isinstance(x, np.ndarray):
-        return np.asarray(x, dtype=_F64)
-    return np.asarray(x.detach().cpu().numpy(), dtype=_F64)
+def _host(x: _Values) -> np.ndarray:
+    """`x` as a numpy array on the CPU: a view where it is float32 or float64 already (the
+    loop computes in float64 whatever it reads), else a float64 copy."""
+    a = x if isinstance(x, np.ndarray) else x.detach().cpu().numpy()
+    return a if a.dtype in _HOST_DTYPES else a.astype(_F64)
 
 
 def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
@@ -112,235 +301,80 @@ def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(x).to(device=like.device, dtype=like.dtype)
 
 
-def _per_row(x: float | torch.Tensor, batch: int, name: str) -> float | np.ndarray:
-    """A float stays a float; a [B] tensor becomes float64 [B, 1]; other shapes raise."""
-    if not torch.is_tensor(x):
-        return float(x)
-    if x.dim() == 0:
-        return float(x)
-    if x.shape != (batch,):
-        raise ValueError(f"{name}: expected a float or shape [{batch}], got {tuple(x.shape)}")
-    return _array(x)[:, None]
+def _per_row(x: float | torch.Tensor, batch: int, name: str) -> np.ndarray:
+    """A float or a [B] tensor as [B]; other shapes raise."""
+    if torch.is_tensor(x) and x.dim() > 0:
+        if x.shape != (batch,):
+            raise ValueError(f"{name}: expected a float or shape [{batch}], got {tuple(x.shape)}")
+        return _host(x)
+    return np.full(batch, float(x))
 
 
-class _Prepared(NamedTuple):
-    """Float64 numpy quantities shared by both updates.
+class _Inputs:
+    """The validated host arrays of one call: mu, spread (the prior's variance, or with `rho`
+    its rho) [B]; means, spreads [B, A]; r, g (gamma), noise (sigma_w^2, at least 0) [B];
+    terminal [B] bool."""
 
-    Per sample [B]: mu, s (prior var), r, obs_var (terminal_var + sigma_w^2), terminal.
-    Per next action [B, A], in descending order of the TD target when `sorted_by_target`:
-    t (r + gamma mu'), v (gamma^2 var'), varbar, mubar (Eq 4.26), logc (log c_b, Eq 4.25).
-    """
+    def __init__(
+        self,
+        prior_mean: _Values,
+        prior_spread: _Values,
+        next_means: _Values,
+        next_spreads: _Values,
+        reward: _Values,
+        gamma: float | torch.Tensor,
+        terminal: _Values,
+        noise_var: float | torch.Tensor,
+        var_floor: float,
+        rho: bool = False,
+    ) -> None:
+        spread_name, spreads_name = ("prior", "next_beliefs") if rho else ("prior_var", "next_vars")
+        if len(prior_mean.shape) != 1:
+            raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
+        batch = prior_mean.shape[0]
+        for name, x in ((spread_name, prior_spread), ("reward", reward), ("terminal", terminal)):
+            if tuple(x.shape) != (batch,):
+                raise ValueError(f"{name}: expected shape [{batch}], got {tuple(x.shape)}")
+        if len(next_means.shape) != 2 or next_means.shape[0] != batch or next_means.shape[1] < 1:
+            raise ValueError(
+                f"next_means: expected shape [{batch}, A], got {tuple(next_means.shape)}"
+            )
+        if next_spreads.shape != next_means.shape:
+            raise ValueError(
+                f"{spreads_name}: expected shape {tuple(next_means.shape)}, "
+                f"got {tuple(next_spreads.shape)}"
+            )
+        if isinstance(terminal, torch.Tensor):
+            if terminal.dtype != torch.bool:
+                raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
+            terminal = terminal.detach().cpu().numpy()
+        if not var_floor > 0:
+            raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
+        self.var_floor, self.rho = float(var_floor), rho
+        self.mu, self.spread = _host(prior_mean), _host(prior_spread)
+        self.means, self.spreads = _host(next_means), _host(next_spreads)
+        self.r = _host(reward)
+        self.g = _per_row(gamma, batch, "gamma")
+        self.noise = np.maximum(_per_row(noise_var, batch, "noise_var"), 0.0)
+        self.terminal = np.asarray(terminal, dtype=np.bool_)
 
-    mu: np.ndarray
-    s: np.ndarray
-    r: np.ndarray
-    obs_var: np.ndarray | float
-    terminal: np.ndarray
-    t: np.ndarray
-    v: np.ndarray
-    varbar: np.ndarray
-    mubar: np.ndarray
-    logc: np.ndarray
-    order: np.ndarray | None
-
-
-def _prepare(
-    prior_mean: _Values,
-    prior_var: _Values,
-    next_means: _Values,
-    next_vars: _Values,
-    reward: _Values,
-    gamma: float | torch.Tensor,
-    terminal: _Values,
-    noise_var: float | torch.Tensor,
-    var_floor: float,
-    terminal_var: float,
-    sort: bool,
-) -> _Prepared:
-    """Validate shapes and build the float64 quantities of `_Prepared`.
-
-    With `sort`, the per-action quantities come in descending order of t (the order the
-    mixture's interval search needs) and `order` holds the permutation; sorting t before the
-    derived terms are computed saves one gather per term. Two actions need no order
-    (`_mixture_two`), so they stay unsorted and `order` is None.
-    """
-    if len(prior_mean.shape) != 1:
-        raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
-    batch = prior_mean.shape[0]
-    for name, x in (("prior_var", prior_var), ("reward", reward), ("terminal", terminal)):
-        if tuple(x.shape) != (batch,):
-            raise ValueError(f"{name}: expected shape [{batch}], got {tuple(x.shape)}")
-    if len(next_means.shape) != 2 or next_means.shape[0] != batch or next_means.shape[1] < 1:
-        raise ValueError(f"next_means: expected shape [{batch}, A], got {tuple(next_means.shape)}")
-    if next_vars.shape != next_means.shape:
-        raise ValueError(
-            f"next_vars: expected shape {tuple(next_means.shape)}, got {tuple(next_vars.shape)}"
-        )
-    if isinstance(terminal, torch.Tensor):
-        if terminal.dtype != torch.bool:
-            raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
-        terminal = terminal.detach().cpu().numpy()
-    if not var_floor > 0:
-        raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
-    g = _per_row(gamma, batch, "gamma")
-    noise = _per_row(noise_var, batch, "noise_var")
-    noise = np.maximum(noise, 0.0) if isinstance(noise, np.ndarray) else max(noise, 0.0)
-    mu = _array(prior_mean)
-    s = np.maximum(_array(prior_var), var_floor)
-    r = _array(reward)
-    t = r[:, None] + g * _array(next_means)
-    nv = _array(next_vars)
-    order = None
-    if sort and t.shape[1] != 2:
-        order = np.argsort(-t, axis=1, kind="stable")
-        t = np.take_along_axis(t, order, axis=1)
-        nv = np.take_along_axis(nv, order, axis=1)
-    v = np.maximum(g * g * np.maximum(nv, var_floor), _MIN_INTERNAL_VAR)
-    vw = v + noise
-    s_col, mu_col = s[:, None], mu[:, None]
-    joint = s_col + vw
-    varbar = s_col * vw / joint
-    mubar = varbar * (mu_col / s_col + t / vw)
-    logc = -0.5 * (_LOG_2PI + np.log(joint)) - 0.5 * np.square(t - mu_col) / joint
-    obs_var = terminal_var + (noise[:, 0] if isinstance(noise, np.ndarray) else noise)
-    return _Prepared(mu, s, r, obs_var, terminal, t, v, varbar, mubar, logc, order)
+    def posterior(
+        self, terminal_var: float, dtype: type[np.floating], fast: bool = False, eps: float = 0.0
+    ) -> np.ndarray:
+        """The posterior of every row (`_posterior_rows`), in `dtype`: [B, 2] mean and
+        variance, or with `rho` [B, 3] mean, rho and sigma."""
+        out = np.empty((self.mu.shape[0], 3 if self.rho else 2), dtype=dtype)
+        _posterior_rows(
+            self.mu, self.spread, self.means, self.spreads, self.rho, self.r, self.g,
+            self.terminal, self.noise, self.var_floor, float(terminal_var), fast,
+            eps if eps > 0 else -1.0, out,
+        )  # fmt: skip
+        return out
 
 
-def _finish(
-    q: _Prepared, mean: np.ndarray, var: np.ndarray, var_floor: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Put the terminal posterior where s' is terminal and floor the variance: [B], [B].
-
-    The terminal posterior is the Gaussian product of the prior with N(r, terminal_var +
-    sigma_w^2).
-    """
-    term_var = q.s * q.obs_var / (q.s + q.obs_var)
-    term_mean = term_var * (q.mu / q.s + q.r / q.obs_var)
-    mean = np.where(q.terminal, term_mean, mean)
-    var = np.maximum(np.where(q.terminal, term_var, var), var_floor)
-    return mean, var
-
-
-@functools.lru_cache(maxsize=64)
-def _masks(num_actions: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Constant masks over (component p, candidate c = 0 .. A) and (p, sorted position j).
-
-    Returns (keep [A, A+1] float64: 0 where c = p + 1, i.e. where position p itself would
-    enter the sums; is_self [A, A+1] bool: c = p; others [A, A-1] int64: row p lists the
-    positions other than p, in order).
-    """
-    c = torch.arange(num_actions + 1)
-    p = torch.arange(num_actions)[:, None]
-    keep = (c != p + 1).to(torch.float64)
-    j = c[None, : num_actions - 1]
-    return keep, c == p, j + (j >= p).long()
-
-
-def _mixture_rows(
-    t: np.ndarray, v: np.ndarray, mubar: np.ndarray, varbar: np.ndarray, logc: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The mixture of Eq 4.20 for rows of targets sorted in descending order (all [b, A]).
-
-    Returns (mu_star, var_star, log_k), each [b, A]; log_k is the log peak height Eq 4.19.
-    Candidate c = 0 .. A of component p makes the sorted positions j < c other than p active;
-    its sums of 1 / v and t / v are exact cumsums over the sorted row with position p zeroed
-    (no subtraction), held in [b, A, A+1] intermediates. Candidate c = p repeats c = p + 1's
-    active set with the wrong next target, so it is never taken.
-
-    The search over those intermediates runs in torch on views of the arrays (its vectorised
-    kernels are 2-5 times faster than numpy's on [b, A, A+1] for A >= 12); it uses only
-    exactly rounded operations, and the logs are taken in numpy as in `_mixture_two`, so two
-    actions give the same bits either way.
-    """
-    rows, num_actions = t.shape
-    keep, is_self, others = _masks(num_actions)
-    tt, vt = torch.from_numpy(t), torch.from_numpy(v)
-    pair = F.pad(torch.stack((vt.reciprocal(), tt / vt), dim=1), (1, 0))  # [b, 2, A+1]
-    sums = (pair[:, :, None] * keep).cumsum(dim=3)  # [b, 2, A, A+1]
-    prec_bar = torch.from_numpy(varbar).reciprocal()
-    den = prec_bar[:, :, None] + sums[:, 0]
-    mu_c = ((torch.from_numpy(mubar) * prec_bar)[:, :, None] + sums[:, 1]) / den
-    next_target = torch.where(is_self, math.inf, F.pad(tt, (0, 1), value=-math.inf)[:, None])
-    c_star = torch.argmax((mu_c >= next_target).to(torch.int8), dim=2, keepdim=True)
-    mu_star = mu_c.gather(2, c_star)
-    var_star = den.gather(2, c_star).squeeze(2).reciprocal().numpy()
-    # The active competitors: sorted positions j < c_star other than p (summed over the
-    # others only, in order, as the reduction order fixes the last bit).
-    active = torch.arange(num_actions) < c_star
-    excess_sq = (tt[:, None] - mu_star).square() / vt[:, None]
-    excess_sq = torch.where(active, excess_sq, 0.0).gather(2, others.expand(rows, -1, -1))
-    penalty = 0.5 * excess_sq.sum(dim=2).numpy()
-    mu_star_rows = mu_star.squeeze(2).numpy()
-    log_k = (
-        logc
-        + 0.5 * (np.log(var_star) - np.log(varbar))
-        - 0.5 * np.square(mu_star_rows - mubar) / varbar
-        - penalty
-    )
-    return mu_star_rows, var_star, log_k
-
-
-def _mixture_two(q: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`_mixture_rows` for two actions, unsorted: each component has one competitor.
-
-    Component b's competitor is the other action b'; it is active when the IVW mean lies below
-    t_b'. Every sum of `_mixture_rows` then has one term or none, so the same operations in the
-    same order give the same bits in about a third of the operations (small batches are all
-    per-op overhead). Returns (mu_star, var_star, log_k), [B, 2], in action order.
-    """
-    t_other, v_other = q.t[:, ::-1], q.v[:, ::-1]
-    prec_bar = 1.0 / q.varbar
-    mubar_prec = q.mubar * prec_bar
-    alone = mubar_prec / prec_bar
-    active = ~(alone >= t_other)
-    den = np.where(active, prec_bar + 1.0 / v_other, prec_bar)
-    mu_star = np.where(active, (mubar_prec + t_other / v_other) / den, alone)
-    var_star = 1.0 / den
-    penalty = np.where(active, 0.5 * (np.square(t_other - mu_star) / v_other), 0.0)
-    log_k = (
-        q.logc
-        + 0.5 * (np.log(var_star) - np.log(q.varbar))
-        - 0.5 * np.square(mu_star - q.mubar) / q.varbar
-        - penalty
-    )
-    return mu_star, var_star, log_k
-
-
-def _mixture(q: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`_mixture_rows` over the batch in chunks of about `_CHUNK_ELEMENTS` [A, A+1] entries.
-
-    Chunking keeps the [b, 2, A, A+1] intermediates in cache, so the cost per transition does
-    not rise with B. Returns (mu_star, var_star, log_k), [B, A], in descending-target order
-    (in action order for two actions, which `_prepare` leaves unsorted: `_mixture_two`).
-    """
-    batch, num_actions = q.t.shape
-    if num_actions == 1:
-        return q.mubar, q.varbar, q.logc
-    if num_actions == 2:
-        return _mixture_two(q)
-    rows = max(1, _CHUNK_ELEMENTS // (num_actions * (num_actions + 1)))
-    parts = (q.t, q.v, q.mubar, q.varbar, q.logc)
-    if batch <= rows:
-        return _mixture_rows(*parts)
-    chunks = [_mixture_rows(*(x[i : i + rows] for x in parts)) for i in range(0, batch, rows)]
-    mu_star, var_star, log_k = (np.concatenate(c) for c in zip(*chunks, strict=True))
-    return mu_star, var_star, log_k
-
-
-def _softmax(log_w: np.ndarray) -> np.ndarray:
-    """Normalised weights of unnormalised log-weights [B, A], along A."""
-    w = np.exp(log_w - log_w.max(axis=1, keepdims=True))
-    return w / w.sum(axis=1, keepdims=True)
-
-
-def _moments(
-    means: np.ndarray, variances: np.ndarray, log_w: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and variance of a Gaussian mixture with unnormalised log-weights: [B], [B]."""
-    w = _softmax(log_w)
-    mean = (w * means).sum(axis=1)
-    var = (w * (variances + np.square(means - mean[:, None]))).sum(axis=1)
-    return mean, var
+def _out_dtype(like: torch.Tensor) -> type[np.floating]:
+    """The numpy dtype the loop writes for a result shaped like `like` (float64 otherwise)."""
+    return _NUMPY_DTYPES.get(like.dtype, _F64) if like.device.type == "cpu" else _F64
 
 
 def adfq_mixture(
@@ -361,17 +395,14 @@ def adfq_mixture(
     with weights summing to one over b (w*_b of Eq 4.20), on `prior_mean`'s device.
     """
     terminal = np.zeros(prior_mean.shape, dtype=bool)
-    q = _prepare(
+    x = _Inputs(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, TERMINAL_VAR, sort=True,
+        var_floor,
     )  # fmt: skip
-    mu_star, var_star, log_k = _mixture(q)
-    parts = [mu_star, var_star, _softmax(log_k)]
-    if q.order is not None:
-        inverse = np.argsort(q.order, axis=1)
-        parts = [np.take_along_axis(x, inverse, axis=1) for x in parts]
+    parts = [np.empty(x.means.shape) for _ in range(3)]
+    _mixture_rows(x.mu, x.spread, x.means, x.spreads, x.r, x.g, x.noise, x.var_floor, *parts)
     like = torch.empty(0, dtype=torch.float64, device=prior_mean.device)
-    mu_out, var_out, weight_out = (_tensor(x, like) for x in parts)
+    mu_out, var_out, weight_out = (_tensor(p, like) for p in parts)
     return mu_out, var_out, weight_out
 
 
@@ -409,12 +440,13 @@ def adfq_update(
     Raises:
         ValueError: on a shape or dtype mismatch.
     """
-    q = _prepare(
+    x = _Inputs(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, terminal_var, sort=True,
+        var_floor,
     )  # fmt: skip
-    mean, var = _finish(q, *_moments(*_mixture(q)), var_floor)
-    return _tensor(mean, prior_mean), _tensor(var, prior_mean)
+    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior_mean)))
+    post = post.to(device=prior_mean.device, dtype=prior_mean.dtype)
+    return post[:, 0], post[:, 1]
 
 
 def adfq_rho_update(
@@ -448,14 +480,14 @@ def adfq_rho_update(
         raise ValueError(f"prior: expected shape [B, 2], got {tuple(prior.shape)}")
     if len(next_beliefs.shape) != 2 or next_beliefs.shape[1] < 2 or next_beliefs.shape[1] % 2:
         raise ValueError(f"next_beliefs: expected shape [B, 2A], got {tuple(next_beliefs.shape)}")
-    p, nb = _array(prior), _array(next_beliefs)
+    p, nb = _host(prior), _host(next_beliefs)
     a = nb.shape[1] // 2
-    q = _prepare(
-        p[:, 0], np.exp(-2.0 * p[:, 1]), nb[:, :a], np.exp(-2.0 * nb[:, a:]), reward, gamma,
-        terminal, noise_var, var_floor, terminal_var, sort=True,
+    x = _Inputs(
+        p[:, 0], p[:, 1], nb[:, :a], nb[:, a:], reward, gamma, terminal, noise_var, var_floor,
+        rho=True,
     )  # fmt: skip
-    mean, var = _finish(q, *_moments(*_mixture(q)), var_floor)
-    return _tensor(np.stack((mean, -0.5 * np.log(var), np.sqrt(var)), axis=1), prior)
+    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior)))
+    return post.to(device=prior.device, dtype=prior.dtype)
 
 
 def fast_adfq_update(
@@ -489,24 +521,10 @@ def fast_adfq_update(
     """
     if not 0.0 <= eps <= 1.0:
         raise ValueError(f"eps: must be in [0, 1] (got {eps})")
-    q = _prepare(
+    x = _Inputs(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
-        var_floor, terminal_var, sort=False,
+        var_floor,
     )  # fmt: skip
-    t = q.t
-    if t.shape[1] > 1:
-        best_index = np.argmax(t, axis=1)[:, None]
-        is_best = np.arange(t.shape[1]) == best_index
-        best = np.take_along_axis(t, best_index, axis=1)
-        second = np.where(is_best, -math.inf, t).max(axis=1, keepdims=True)
-        threshold = np.where(is_best, second, best)
-        small = q.mubar < threshold
-        if eps > 0:
-            log_nu = np.where(small, math.log(eps), 0.0)
-        else:
-            excluded = small & ~small.all(axis=1, keepdims=True)
-            log_nu = np.where(excluded, -math.inf, 0.0)
-    else:
-        log_nu = np.zeros_like(t)
-    mean, var = _finish(q, *_moments(q.mubar, q.varbar, q.logc + log_nu), var_floor)
-    return _tensor(mean, prior_mean), _tensor(var, prior_mean)
+    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior_mean), fast=True, eps=eps))
+    post = post.to(device=prior_mean.device, dtype=prior_mean.dtype)
+    return post[:, 0], post[:, 1]

@@ -8,8 +8,9 @@ fitted with a Huber loss on the mean plus a Huber loss on rho = -log sigma (what
 experiments used) or, optionally, on sigma itself (as the text of 5.3 writes it). Only
 ``terminated`` ends the bootstrap: a time-limit truncation is not terminal. Per-sample
 priorities |mu - mu^ADFQ| + |log sigma - log sigma^ADFQ| feed prioritised replay. The side
-without gradients (targets, priorities, metric means) is computed in numpy on the host, as the
-update itself is: small arrays, where torch's per-operation overhead is most of the cost.
+without gradients (targets, priorities, metric means) is computed on the host, the update in a
+compiled loop and the rest in numpy: small arrays, where torch's per-operation overhead is most
+of the cost.
 DQN (Eq 5.1) and Double DQN (Eq 5.2) are TorchRL's ``DQNLoss`` (``LeanDQNLoss``: the same
 loss, computed without its per-call TensorDict bookkeeping). Both call the target network
 through a copy bound to the target parameters (``_TargetNet``). Each loss computes itself on
@@ -60,6 +61,28 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+
+@torch.library.custom_op("adfq::rho_update", mutates_args=())
+def _posterior(
+    prior: torch.Tensor,
+    next_beliefs: torch.Tensor,
+    reward: torch.Tensor,
+    gamma: float,
+    terminated: torch.Tensor,
+    noise_var: float,
+    var_floor: float,
+) -> torch.Tensor:
+    """``adfq_rho_update`` as a torch operator: the posterior is a numba loop, which Dynamo
+    cannot trace, so a compiled loss holds it as one opaque call in its graph."""
+    return adfq_rho_update(
+        prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor=var_floor
+    )
+
+
+@_posterior.register_fake
+def _(prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor) -> torch.Tensor:
+    return prior.new_empty((prior.shape[0], 3))
 
 
 class _TargetNet:
@@ -114,9 +137,9 @@ class _CompiledTerms:
     running the compiled code raises a TorchDynamo error (no C++ compiler, an unsupported
     platform or construct), it logs one warning and runs eagerly from then on.
 
-    The graph holds the whole loss, the ADFQ posterior's numpy arithmetic included (Dynamo
-    traces numpy as torch operations), so its dozens of small operations become a few fused
-    kernels; matmuls stay the same MKL calls, convolutions become channels-last oneDNN ones.
+    The graph holds the whole loss, the ADFQ posterior as one opaque operator (``_posterior``,
+    a numba loop); its other small operations become a few fused kernels; matmuls stay the same
+    MKL calls, convolutions become channels-last oneDNN ones.
 
     Dynamo keeps its graphs per code object, so each loss compiles a copy of the code of
     ``terms`` of its own: no other loss in the process (another network, other
@@ -370,7 +393,9 @@ class ADFQLoss(_TensorTerms, LossModule):
             target = packed_beliefs(target_net, torch.cat([obs, next_obs], dim=0))
             target[:, num_actions:].clamp_(self.rho_low, self.rho_high)
             # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
-            post = adfq_rho_update(
+            # The operator under compile; called directly (no dispatcher overhead) in eager.
+            posterior = _posterior if torch.compiler.is_compiling() else adfq_rho_update
+            post = posterior(
                 target[:batch].gather(1, index),
                 target[batch:],
                 reward,

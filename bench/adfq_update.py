@@ -2,12 +2,12 @@
 
 Measured side by side in one run, for B in {1, 64, 1024, 4096} transitions and A in {2, 12, 18}
 next actions, on the same random beliefs (variances 1e-4 ... 1e2, 5 % terminal):
-- `adfq.core.adfq_update` (sorted once, masked exact cumsums, chunks of rows, a closed form for
-  two actions, the arithmetic in numpy);
+- `adfq.core.adfq_update` (one compiled numba loop over the rows);
+- the vectorised numpy/torch update it replaced (`tests/adfq/vectorised_core.py`: sorted once,
+  masked exact cumsums, chunks of rows, a closed form for two actions), which the tests hold the
+  loop to;
 - the DQN target r + gamma * max_b mu(s', b) on the same batch, the cost floor of any
   Q-learning-style target.
-(The unbatched implementation this replaced is measured in docs/benchmarks.md; it lives in
-git history, not in the tree.)
 
 Timing: the calling thread's CPU time (`time.thread_time`), so that other processes on a shared
 machine slow the figures less than wall time would; rounds of the two alternate and the best
@@ -19,14 +19,20 @@ Run: `deploy/venv-run python bench/adfq_update.py [--threads N] [--min-time S]`.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from rich.console import Console
 from rich.table import Table
 
-from adfq.core import adfq_update
+# The vectorised update lives beside the test that compares the two (repository root).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from adfq.core import adfq_update  # noqa: E402
+from tests.adfq import vectorised_core  # noqa: E402
 
 BATCHES = (1, 64, 1024, 4096)
 ACTIONS = (2, 12, 18)
@@ -79,9 +85,9 @@ def main() -> None:
     gen = torch.Generator().manual_seed(0)
 
     table = Table(title=f"adfq_update throughput (CPU time, float64, {args.threads} thread(s))")
-    for col in ("B", "A", "ADFQ tr/s", "ADFQ ns/tr", "cost vs B=64", "DQN target tr/s"):
+    columns = ("B", "A", "ADFQ tr/s", "ADFQ ns/tr", "cost vs B=64", "vectorised tr/s")
+    for col in (*columns, "ADFQ / vectorised", "DQN target tr/s", "DQN / ADFQ"):
         table.add_column(col, justify="right")
-    table.add_column("DQN / ADFQ", justify="right")
     cost_64: dict[int, float] = {}
     with torch.no_grad():
         for batch in BATCHES:
@@ -91,11 +97,14 @@ def main() -> None:
                 def after(x: dict[str, torch.Tensor] = x) -> object:
                     return adfq_update(gamma=GAMMA, **x)
 
+                def before(x: dict[str, torch.Tensor] = x) -> object:
+                    return vectorised_core.adfq_update(gamma=GAMMA, **x)
+
                 def dqn(x: dict[str, torch.Tensor] = x) -> object:
                     best = x["next_means"].max(dim=1).values
                     return x["reward"] + GAMMA * torch.where(x["terminal"], 0.0, best)
 
-                r_after, r_dqn = _rates([after, dqn], batch, args.min_time)
+                r_after, r_before, r_dqn = _rates([after, before, dqn], batch, args.min_time)
                 ns = 1e9 / r_after
                 if batch == 64:
                     cost_64[actions] = ns
@@ -106,10 +115,12 @@ def main() -> None:
                     f"{r_after:,.0f}",
                     f"{ns:,.0f}",
                     rel,
+                    f"{r_before:,.0f}",
+                    f"{r_after / r_before:.1f}x",
                     f"{r_dqn:,.0f}",
                     f"{r_dqn / r_after:.1f}x",
                 )
-    Console(width=140).print(table)
+    Console(width=160).print(table)
 
 
 if __name__ == "__main__":

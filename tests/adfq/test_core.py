@@ -10,7 +10,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from adfq.core import VAR_FLOOR, adfq_mixture, adfq_update, fast_adfq_update
+from adfq import core
+from adfq.core import VAR_FLOOR, adfq_mixture, adfq_rho_update, adfq_update, fast_adfq_update
 
 from .oracle import posterior_moments
 
@@ -370,71 +371,45 @@ def test_zero_discount_and_tiny_next_variances_stay_finite():
         assert mean.item() == pytest.approx(2.0, abs=1e-6)  # the exact target r dominates
 
 
-def test_chunked_batch_is_bit_identical_to_one_pass(monkeypatch):
-    """Rows are independent: splitting the mixture into chunks must not move a single bit."""
-    import adfq.core as core
+@pytest.mark.parametrize("num_actions", [1, 2, 3, 12, 18])
+def test_compiled_rows_agree_with_the_vectorised_update_to_rounding(num_actions):
+    """The compiled row loop against the vectorised numpy/torch update it replaced, on
+    variances from 1e-10 to 1e4, tied targets, terminal rows and per-row gamma and noise:
+    the same arithmetic, so only the order of a few sums may move the last bits."""
+    from . import vectorised_core as reference
 
-    g = torch.Generator().manual_seed(11)
-    for num_actions in (2, 5, 18):
-        batch = 50
-        args = (
-            torch.randn(batch, dtype=F64, generator=g) * 10,
-            10 ** (torch.rand(batch, dtype=F64, generator=g) * 14 - 10),
-            torch.randn(batch, num_actions, dtype=F64, generator=g) * 10,
-            10 ** (torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 10),
-            torch.randn(batch, dtype=F64, generator=g),
-            torch.rand(batch, dtype=F64, generator=g),
-            torch.rand(batch, generator=g) < 0.2,
-            torch.rand(batch, dtype=F64, generator=g) * 1e-2,
-        )
-        whole = adfq_update(*args)
-        mixture = adfq_mixture(*args[:6], args[7])
-        monkeypatch.setattr(core, "_CHUNK_ELEMENTS", 3 * num_actions * (num_actions + 1))
-        for got, want in zip(adfq_update(*args), whole, strict=True):
-            assert torch.equal(got, want)
-        for got, want in zip(adfq_mixture(*args[:6], args[7]), mixture, strict=True):
-            assert torch.equal(got, want)
-        monkeypatch.undo()
-
-
-def test_two_action_closed_form_is_bit_identical_to_the_interval_search():
-    """Two actions skip the sort and the search (`_mixture_two`); not a bit may move."""
-    import adfq.core as core
-
-    g = torch.Generator().manual_seed(12)
-    batch = 400
-    next_means = torch.randn(batch, 2, dtype=F64, generator=g) * 10
-    next_means[:50, 1] = next_means[:50, 0]  # tied targets
+    g = torch.Generator().manual_seed(11 + num_actions)
+    batch = 300
+    next_means = torch.randn(batch, num_actions, dtype=F64, generator=g) * 10
+    if num_actions > 1:
+        next_means[:40, 1] = next_means[:40, 0]  # tied targets
     args = (
         torch.randn(batch, dtype=F64, generator=g) * 10,
         10 ** (torch.rand(batch, dtype=F64, generator=g) * 14 - 10),
         next_means,
-        10 ** (torch.rand(batch, 2, dtype=F64, generator=g) * 14 - 10),
+        10 ** (torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 10),
         torch.randn(batch, dtype=F64, generator=g),
         torch.rand(batch, dtype=F64, generator=g),
         torch.rand(batch, generator=g) < 0.2,
         torch.rand(batch, dtype=F64, generator=g) * 1e-2,
-        core.VAR_FLOOR,
-        core.TERMINAL_VAR,
     )
-    closed = core._prepare(*args, sort=True)
-    assert closed.order is None  # two actions are left unsorted
-    # The interval search on the same quantities sorted by descending target (elementwise
-    # terms, so gathering them after they are computed moves no bit).
-    order = np.argsort(-closed.t, axis=1, kind="stable")
-    q = closed._replace(
-        **{
-            k: np.take_along_axis(getattr(closed, k), order, axis=1)
-            for k in "t v mubar varbar logc".split()
-        }
+    calls = (("adfq_update", {}), ("fast_adfq_update", {}), ("fast_adfq_update", {"eps": 0.1}))
+    for name, kwargs in calls:
+        (mean, var), (want_mean, want_var) = (
+            getattr(module, name)(*args, **kwargs) for module in (core, reference)
+        )
+        np.testing.assert_allclose(mean, want_mean, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(var, want_var, rtol=1e-12, atol=0, err_msg=name)
+    for got, want in zip(
+        adfq_mixture(*args[:6], args[7]), reference.adfq_mixture(*args[:6], args[7]), strict=True
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    beliefs = torch.stack((args[0], -0.5 * args[1].log()), dim=1)
+    next_beliefs = torch.cat((args[2], -0.5 * args[3].log()), dim=1)
+    rho_args = (beliefs, next_beliefs, *args[4:])
+    np.testing.assert_allclose(
+        adfq_rho_update(*rho_args), reference.adfq_rho_update(*rho_args), rtol=1e-12, atol=1e-12
     )
-    by_search = core._mixture_rows(q.t, q.v, q.mubar, q.varbar, q.logc)
-    inverse = np.argsort(order, axis=1)
-    for want, got in zip(by_search, core._mixture(closed), strict=True):
-        assert np.array_equal(np.take_along_axis(want, inverse, axis=1), got)
-    moments = zip(core._moments(*by_search), core._moments(*core._mixture(closed)), strict=True)
-    for want, got in moments:
-        assert np.array_equal(want, got)
 
 
 @pytest.mark.parametrize("num_actions", [2, 7])
@@ -443,7 +418,6 @@ def test_rho_update_is_the_update_on_exp_minus_two_rho(num_actions, dtype):
     """`adfq_rho_update` on packed (mu, rho) beliefs gives `adfq_update`'s posterior on the
     variances exp(-2 rho), as (mean, -log sigma, sigma) in one [B, 3] tensor of the input's
     dtype."""
-    from adfq.core import adfq_rho_update
 
     g = torch.Generator().manual_seed(13)
     batch = 64
