@@ -5,9 +5,9 @@ random actions in ``adfq/StandupPose-v0`` on one core and prints, per second of 
 CPU time (what one core delivers, even when other jobs share the machine) and per wall-clock
 second, the simulated seconds of the actions (a reset's 1.5 s fall costs time but is not
 counted) and the actions, next to the goal of >= 20 actions/s per core. Two configurations: the
-default (240 Hz physics, 1 s motion + 1 s settle, the thesis code's timing) and the one the
-``standup`` launch preset and ``reproduce standup`` use (120 Hz physics and commands, 1 s
-motion, 0.5 s settle; the same M_F / M_B outcomes). Physics is the cost (pybullet's
+registered default, which the ``standup`` preset and ``reproduce standup`` use (120 Hz physics
+and commands, 1 s motion, 0.5 s settle) and the thesis code's timing (240 Hz physics, 1 s
+motion + 1 s settle; the same M_F / M_B outcomes). Physics is the cost (pybullet's
 stepSimulation is ~90 % of an action), so several envs per actor would not raise the rate per
 core; more actors (cores) do.
 
@@ -21,15 +21,15 @@ import time
 
 import numpy as np
 
-from adfq.config import preset
 from envs.standup.env import StandupConfig, StandupPoseEnv, with_overrides
 from envs.standup.poses import M_B_ACTIONS, M_F_ACTIONS
 
 GOAL_ACTIONS_PER_S = 20.0
-PRESET_KWARGS = preset("standup").env.kwargs
 CONFIGS = {
-    "default (240 Hz, 1 s + 1 s)": StandupConfig(),
-    "preset standup (120 Hz, 1 s + 0.5 s)": with_overrides(**PRESET_KWARGS),
+    "default (120 Hz, 1 s + 0.5 s)": StandupConfig(),
+    "thesis code (240 Hz, 1 s + 1 s)": with_overrides(
+        dt=1.0 / 240.0, control_substeps=2, settle_time=1.0
+    ),
 }
 
 

@@ -3,7 +3,10 @@
 An episode starts from a random fallen pose (prone or supine, random limbs, seeded). An action
 is one representative pose (thesis 3.2): all joints move from the measured pose to its goal by
 linear interpolation over ``motion_time``, hold it for ``settle_time``, and then the robot is
-observed — the thesis code's 1 s motion and observation at 2 s (``standup_Sym.lua``). The reward
+observed — the thesis code's 1 s motion, observed after a 0.5 s settle at 120 Hz physics (the
+thesis code observed at 2 s with 240 Hz physics; the manual motions stand the robot up from all
+15 evaluation poses with either, in the same transitions, and this one runs 2.3x the actions per
+second: ``bench/standup_env.py``). The reward
 is thesis 3.3's five-term sum (``envs.standup.reward``). Success — the stand pose reached with
 |roll| < 0.4 rad and |pitch| < 0.5 rad, the thesis code's test — terminates; ``max_steps``
 truncates.
@@ -38,16 +41,17 @@ _RATE_LIMIT = 50.0
 class StandupConfig:
     """Simulation, episode and success settings of the stand-up envs."""
 
-    dt: float = 1.0 / 240.0
-    """Physics time step [s]."""
+    dt: float = 1.0 / 120.0
+    """Physics time step [s] (the thesis code's 1/240 with ``control_substeps=2``,
+    ``settle_time=1.0`` is its timing, at 43 % of the speed)."""
     solver_iterations: int = 20
     """pybullet constraint-solver iterations per step (pybullet's default 50 gives the same
     outcomes for M_F and M_B at 1.6× the cost)."""
-    control_substeps: int = 2
+    control_substeps: int = 1
     """Physics steps per servo command (120 Hz commands at the default dt)."""
     motion_time: float = 1.0
     """Duration of the linear interpolation to the goal pose [s]."""
-    settle_time: float = 1.0
+    settle_time: float = 0.5
     """Hold time after the motion, before the observation [s]."""
     fall_time: float = 1.5
     """Time the robot falls and settles at reset, servos holding the random pose [s]."""

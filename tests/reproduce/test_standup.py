@@ -41,7 +41,7 @@ def test_standup_preset_builds_and_passes_preflight(tmp_path):
     cfg = preset("standup")
     assert cfg.env.id == "adfq/StandupPose-v0" and cfg.algo.kind == "adfq"
     assert cfg.algo.policy == "thompson" and cfg.algo.gamma == 0.9
-    assert cfg.env.kwargs["settle_time"] == 0.5
+    assert cfg.env.kwargs == {}  # the env's own (120 Hz, 0.5 s settle) timing
     assert problems(cfg, tmp_path) == []
     bad = load_config(None, ["env.kwargs.settle_tim=0.5"], base="standup")
     assert any("settle_tim: not a StandupConfig field" in p for p in problems(bad, tmp_path))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from adfq.config import load_config
 from envs.protocols import EvalContext, lookup, run_protocol
 from envs.standup.evaluation import EVAL_STARTS, ManualMotion
@@ -29,7 +31,10 @@ def test_fifteen_fixed_poses_alternate_sides():
 
 
 def test_registered_protocol_scores_the_manual_motion():
-    cfg = load_config(None, ["evaluator.episodes=2"], base="standup")
+    """The manual motions stand the registered env up from every evaluation pose (its default
+    120 Hz timing, which the preset keeps), in M_F's 8 or M_B's 12 transitions."""
+    cfg = load_config(None, [f"evaluator.episodes={len(EVAL_STARTS)}"], base="standup")
+    assert cfg.env.kwargs == {}
     protocol = lookup("adfq/StandupPose-v0")
     assert protocol.name == "standup" and lookup("adfq/Standup-v0") is protocol
     made = []
@@ -39,8 +44,10 @@ def test_registered_protocol_scores_the_manual_motion():
         return made[-1]
 
     result = run_protocol(protocol, EvalContext(cfg, make_policy))
-    assert result["headline"] == "success_rate" and result["episodes"] == 2
-    assert result["success_rate"] == 1.0 and result["successes"] == 2
-    # prone: M_F's 8 transitions; supine: M_B's 12
-    assert result["mean_transitions"] == (len(M_F) + len(M_B)) / 2
-    assert result["speed"] == (1 / len(M_F) + 1 / len(M_B)) / 2
+    assert result["headline"] == "success_rate" and result["episodes"] == len(EVAL_STARTS)
+    assert result["success_rate"] == 1.0 and result["successes"] == len(EVAL_STARTS)
+    prone = sum(side == "prone" for _, side in EVAL_STARTS)
+    supine = len(EVAL_STARTS) - prone
+    assert result["mean_transitions"] == (prone * len(M_F) + supine * len(M_B)) / len(EVAL_STARTS)
+    speed = (prone / len(M_F) + supine / len(M_B)) / len(EVAL_STARTS)
+    assert result["speed"] == pytest.approx(speed)
