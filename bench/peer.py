@@ -9,7 +9,7 @@ alike: SB3 `DQN("MlpPolicy")`, our inline trainer with DQN, our inline trainer w
 ADFQ. Each run is timed around `learn` / `train` (model construction left out for SB3; ours
 includes building its cores, a fraction of a second), by wall clock and by the thread's CPU
 time. Prints env steps/s and the ratio to SB3 of the same round (median over rounds) as a rich
-table; the speed-up work's targets: inline DQN >= 1.0 x SB3, inline ADFQ >= 0.9 x SB3.
+table; the learner-speed targets: inline DQN >= 2 x SB3, inline ADFQ >= 1.5 x SB3.
 Run: `deploy/venv-run python bench/peer.py [--steps N] [--rounds R]`.
 """
 
@@ -30,7 +30,7 @@ from services.runners.inline import train
 
 ENV_ID = "adfq/CartPole-v0"
 LEARNING_STARTS = 1000
-TARGETS = {"inline DQN": 1.0, "inline ADFQ": 0.9}
+TARGETS = {"inline DQN": 2.0, "inline ADFQ": 1.5}
 
 
 def _config(kind: str, steps: int) -> RunConfig:
