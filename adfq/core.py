@@ -20,7 +20,7 @@ The arithmetic is one compiled loop over the rows (numba, `_posterior_rows`), be
 interface (tensors in, tensors out on the input's device). A learner's batch is small (B = 32)
 and the update is about 80 elementwise operations per row, so vectorised numpy or torch spend
 nearly all their time in per-operation overhead (0.5-2 us per op): at B = 32, A = 12 the loop
-takes about 20 us where the vectorised search took about 300 (bench/adfq_update.py). It is
+takes about 30 us where the vectorised update took about 300 (bench/learner_step.py). It is
 compiled on first use and cached beside this file. The author's code computed the ADFQ targets
 in numpy too. A CUDA learner pays one small copy to the host and back per update.
 

@@ -96,7 +96,7 @@ def usage_cell(model: RunModel, name: str) -> str:
     stats = service.model if service is not None else None
     if stats is None or (stats.cpu_s is None and stats.rss_mb is None):
         return "-"
-    return f"{fmt(stats.cpu_s, 4)} s  {fmt(stats.rss_mb, 4)} MB"
+    return f"{fmt(stats.cpu_s, 4)} s  {fmt(stats.rss_mb, 4)} MiB"
 
 
 def eval_summary(model: RunModel) -> str:
