@@ -3,10 +3,10 @@
 An episode starts from a random fallen pose (prone or supine, random limbs, seeded). An action
 is one representative pose (thesis 3.2): all joints move from the measured pose to its goal by
 linear interpolation over ``motion_time``, hold it for ``settle_time``, and then the robot is
-observed — the thesis code's 1 s motion, observed after a 0.5 s settle at 120 Hz physics (the
-thesis code observed at 2 s with 240 Hz physics; the manual motions stand the robot up from all
-15 evaluation poses with either, in the same transitions, and this one runs 2.3x the actions per
-second: ``bench/standup_env.py``). The reward
+observed: the thesis code's 1 s motion, then a 0.5 s settle, at 120 Hz physics (the thesis code
+observed at 2 s, at 240 Hz; the manual motions stand the robot up from all 15 evaluation poses
+with either, in the same transitions, and this one runs 2.3x the actions per second:
+``bench/standup_env.py``). The reward
 is thesis 3.3's five-term sum (``envs.standup.reward``). Success — the stand pose reached with
 |roll| < 0.4 rad and |pitch| < 0.5 rad, the thesis code's test — terminates; ``max_steps``
 truncates.
