@@ -40,6 +40,13 @@ def problems(cfg: RunConfig, run_dir: Path, check_device: bool = True) -> list[s
     try:
         env = env_factory(cfg.env.id, cfg.env.kwargs)()
     except Exception as err:  # gymnasium raises several kinds for an unknown or broken id
+        if cfg.env.kwargs and "unexpected keyword argument" in str(err):
+            # Typically a preset's env options carried over to another env by --env.
+            keys = ", ".join(sorted(cfg.env.kwargs))
+            return [
+                f"env.kwargs: {keys} do not fit {cfg.env.id!r} ({err}); drop them with "
+                "--set 'env.kwargs={}' or choose a preset for this env"
+            ]
         return [f"env.id: {cfg.env.id!r} does not build: {err}"]
     try:
         space = env.action_space

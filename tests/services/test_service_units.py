@@ -218,7 +218,13 @@ def test_bad_config_exits_2_naming_the_field(tmp_path, override, message):
             marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is here"),
         ),
         (
-            ["--env", "adfq/StochasticCartPole-v0"],  # the default preset's ATTN network
+            ["--env", "adfq/StochasticCartPole-v0"],  # the default preset's tracking options
+            "env.kwargs: collision_penalty, freeze_until_seen do not fit "
+            "'adfq/StochasticCartPole-v0'",
+        ),
+        (
+            # without them, the default preset's ATTN network
+            ["--env", "adfq/StochasticCartPole-v0", "--set", "env.kwargs={}"],
             "net.body: 'attn' does not fit adfq/StochasticCartPole-v0 observations (4,)",
         ),
     ],
