@@ -191,6 +191,15 @@ def _terminal(mu, s, r, obs_var):
 
 
 @_jit
+def _scratch(num_actions):
+    """The per-row buffers the loops reuse: the sort order, then t, v, varbar, mubar, logc,
+    mu_star, var_star, log_k and the weights, each [A]."""
+    rows = np.empty((9, num_actions))
+    return (np.empty(num_actions, np.int64), rows[0], rows[1], rows[2], rows[3], rows[4],
+            rows[5], rows[6], rows[7], rows[8])  # fmt: skip
+
+
+@_jit
 def _posterior_rows(
     mu, spread, means, spreads, rho, r, g, terminal, noise, var_floor, terminal_var, fast, eps,
     out,
@@ -201,10 +210,7 @@ def _posterior_rows(
     -log sigma, `out` [B, 3] the mean, rho and sigma. Variances are floored at `var_floor`
     on input and output."""
     rows, num_actions = means.shape
-    order = np.empty(num_actions, np.int64)
-    scratch = np.empty((9, num_actions))
-    t, v, varbar, mubar, logc = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    mu_star, var_star, log_k, w = scratch[5], scratch[6], scratch[7], scratch[8]
+    order, t, v, varbar, mubar, logc, mu_star, var_star, log_k, w = _scratch(num_actions)
     for i in range(rows):
         m, r_i, noise_i = float(mu[i]), float(r[i]), float(noise[i])
         s = math.exp(-2.0 * float(spread[i])) if rho else float(spread[i])
@@ -264,10 +270,7 @@ def _fast_log_weights(t, mubar, logc, eps, log_w):
 def _mixture_rows(mu, var, means, nvars, r, g, noise, var_floor, mu_out, var_out, weight_out):
     """The components (mu*_b, var*_b, w*_b) of Eq 4.20 of every row, in action order."""
     rows, num_actions = means.shape
-    order = np.empty(num_actions, np.int64)
-    scratch = np.empty((9, num_actions))
-    t, v, varbar, mubar, logc = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    mu_star, var_star, log_k, w = scratch[5], scratch[6], scratch[7], scratch[8]
+    order, t, v, varbar, mubar, logc, mu_star, var_star, log_k, w = _scratch(num_actions)
     for i in range(rows):
         s = max(float(var[i]), var_floor)
         _row_terms(
@@ -359,22 +362,20 @@ class _Inputs:
         self.terminal = np.asarray(terminal, dtype=np.bool_)
 
     def posterior(
-        self, terminal_var: float, dtype: type[np.floating], fast: bool = False, eps: float = 0.0
-    ) -> np.ndarray:
-        """The posterior of every row (`_posterior_rows`), in `dtype`: [B, 2] mean and
-        variance, or with `rho` [B, 3] mean, rho and sigma."""
+        self, terminal_var: float, like: torch.Tensor, fast: bool = False, eps: float = 0.0
+    ) -> torch.Tensor:
+        """The posterior of every row (`_posterior_rows`) in `like`'s dtype and on its device:
+        [B, 2] mean and variance, or with `rho` [B, 3] mean, rho and sigma. On the CPU the loop
+        writes a float32 or float64 result in place."""
+        on_cpu = like.device.type == "cpu"
+        dtype = _NUMPY_DTYPES.get(like.dtype, _F64) if on_cpu else _F64
         out = np.empty((self.mu.shape[0], 3 if self.rho else 2), dtype=dtype)
         _posterior_rows(
             self.mu, self.spread, self.means, self.spreads, self.rho, self.r, self.g,
             self.terminal, self.noise, self.var_floor, float(terminal_var), fast,
             eps if eps > 0 else -1.0, out,
         )  # fmt: skip
-        return out
-
-
-def _out_dtype(like: torch.Tensor) -> type[np.floating]:
-    """The numpy dtype the loop writes for a result shaped like `like` (float64 otherwise)."""
-    return _NUMPY_DTYPES.get(like.dtype, _F64) if like.device.type == "cpu" else _F64
+        return torch.from_numpy(out).to(device=like.device, dtype=like.dtype)
 
 
 def adfq_mixture(
@@ -444,8 +445,7 @@ def adfq_update(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor,
     )  # fmt: skip
-    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior_mean)))
-    post = post.to(device=prior_mean.device, dtype=prior_mean.dtype)
+    post = x.posterior(terminal_var, prior_mean)
     return post[:, 0], post[:, 1]
 
 
@@ -486,8 +486,7 @@ def adfq_rho_update(
         p[:, 0], p[:, 1], nb[:, :a], nb[:, a:], reward, gamma, terminal, noise_var, var_floor,
         rho=True,
     )  # fmt: skip
-    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior)))
-    return post.to(device=prior.device, dtype=prior.dtype)
+    return x.posterior(terminal_var, prior)
 
 
 def fast_adfq_update(
@@ -525,6 +524,5 @@ def fast_adfq_update(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor,
     )  # fmt: skip
-    post = torch.from_numpy(x.posterior(terminal_var, _out_dtype(prior_mean), fast=True, eps=eps))
-    post = post.to(device=prior_mean.device, dtype=prior_mean.dtype)
+    post = x.posterior(terminal_var, prior_mean, fast=True, eps=eps)
     return post[:, 0], post[:, 1]

@@ -79,10 +79,15 @@ def cells(stats: ServiceStats, learner_version: int | None = None) -> tuple[str,
     return "", f"uptime {fmt(stats.uptime_s)} s  rejected {stats.rejected}"
 
 
+def _stats_of(model: RunModel, name: str) -> ServiceStats | None:
+    """Service `name`'s latest typed stats, None before its first message."""
+    service = model.services.get(name)
+    return service.model if service is not None else None
+
+
 def service_cells(model: RunModel, name: str) -> tuple[str, str]:
     """The two cells of service `name` ('role/id'), empty stats before its first message."""
-    service = model.services.get(name)
-    stats = service.model if service is not None else None
+    stats = _stats_of(model, name)
     if stats is None:
         stats = model_for(name.split("/")[0])()
     learner = model.services.get("learner/0")
@@ -92,8 +97,7 @@ def service_cells(model: RunModel, name: str) -> tuple[str, str]:
 
 def usage_cell(model: RunModel, name: str) -> str:
     """What service `name` costs: its process's CPU seconds so far and resident memory."""
-    service = model.services.get(name)
-    stats = service.model if service is not None else None
+    stats = _stats_of(model, name)
     if stats is None or (stats.cpu_s is None and stats.rss_mb is None):
         return "-"
     return f"{fmt(stats.cpu_s, 4)} s  {fmt(stats.rss_mb, 4)} MiB"

@@ -100,31 +100,14 @@ def _prepare(
     terminal_var: float,
     sort: bool,
 ) -> _Prepared:
-    """Validate shapes and build the float64 quantities of `_Prepared`.
+    """The float64 quantities of `_Prepared` (inputs as `adfq.core` validates them).
 
-    With `sort`, the per-action quantities come in descending order of t (the order the
-    mixture's interval search needs) and `order` holds the permutation; sorting t before the
-    derived terms are computed saves one gather per term. Two actions need no order
-    (`_mixture_two`), so they stay unsorted and `order` is None.
+    With `sort`, the per-action quantities come in descending order of t and `order` holds
+    the permutation; two actions stay unsorted (`_mixture_two`) and `order` is None.
     """
-    if len(prior_mean.shape) != 1:
-        raise ValueError(f"prior_mean: expected shape [B], got {tuple(prior_mean.shape)}")
     batch = prior_mean.shape[0]
-    for name, x in (("prior_var", prior_var), ("reward", reward), ("terminal", terminal)):
-        if tuple(x.shape) != (batch,):
-            raise ValueError(f"{name}: expected shape [{batch}], got {tuple(x.shape)}")
-    if len(next_means.shape) != 2 or next_means.shape[0] != batch or next_means.shape[1] < 1:
-        raise ValueError(f"next_means: expected shape [{batch}, A], got {tuple(next_means.shape)}")
-    if next_vars.shape != next_means.shape:
-        raise ValueError(
-            f"next_vars: expected shape {tuple(next_means.shape)}, got {tuple(next_vars.shape)}"
-        )
     if isinstance(terminal, torch.Tensor):
-        if terminal.dtype != torch.bool:
-            raise ValueError(f"terminal: expected dtype torch.bool, got {terminal.dtype}")
         terminal = terminal.detach().cpu().numpy()
-    if not var_floor > 0:
-        raise ValueError(f"var_floor: must be > 0 (got {var_floor})")
     g = _per_row(gamma, batch, "gamma")
     noise = _per_row(noise_var, batch, "noise_var")
     noise = np.maximum(noise, 0.0) if isinstance(noise, np.ndarray) else max(noise, 0.0)
@@ -297,12 +280,7 @@ def adfq_mixture(
     *,
     var_floor: float = VAR_FLOOR,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The components of the approximate posterior Eq 4.20, per next action b.
-
-    Args are as for `adfq_update` (no terminal handling). Returns float64
-    (mu_star [B, A], var_star [B, A], weight [B, A]) indexed by next action b,
-    with weights summing to one over b (w*_b of Eq 4.20), on `prior_mean`'s device.
-    """
+    """`adfq.core.adfq_mixture`, vectorised (its docstring has the arguments)."""
     terminal = np.zeros(prior_mean.shape, dtype=bool)
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
@@ -331,27 +309,7 @@ def adfq_update(
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """ADFQ posterior of Q(s, a) after one transition (Eq 4.16-4.22 with sigma_w).
-
-    Args:
-        prior_mean: [B] mean of Q(s, a).
-        prior_var: [B] variance of Q(s, a).
-        next_means: [B, A] means of Q(s', b) for every next action b.
-        next_vars: [B, A] variances of Q(s', b).
-        reward: [B] rewards r.
-        gamma: discount, a float or [B].
-        terminal: [B] bool; True where s' is terminal (no bootstrap).
-        noise_var: sigma_w^2 of the TD-target noise W (a variance), float or [B].
-        terminal_var: observation variance of r at a terminal transition.
-        var_floor: lower bound of the stored variances: prior_var and next_vars on input, the
-            posterior variance on output (not of gamma^2 next_vars inside the update).
-
-    Returns:
-        (post_mean [B], post_var [B]) in the dtype and on the device of `prior_mean`.
-
-    Raises:
-        ValueError: on a shape or dtype mismatch.
-    """
+    """`adfq.core.adfq_update`, vectorised (its docstring has the arguments)."""
     q = _prepare(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor, terminal_var, sort=True,
@@ -371,26 +329,7 @@ def adfq_rho_update(
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
 ) -> torch.Tensor:
-    """`adfq_update` on beliefs as the deep network holds them, (mu, rho = -log sigma)
-    (thesis 5.3), with every target of the deep ADFQ loss out of one call.
-
-    Args:
-        prior: [B, 2] (mu, rho) of Q(s, a).
-        next_beliefs: [B, 2A] (mu | rho) of Q(s', b), the packed layout of `QBeliefNet`.
-        reward, gamma, terminal, noise_var, terminal_var, var_floor: as `adfq_update`; the
-            variances exp(-2 rho) are floored at `var_floor`.
-
-    Returns:
-        [B, 3] in the dtype and on the device of `prior`: the posterior's mean, its
-        rho = -log sigma and its sigma, computed in float64 before the one cast.
-
-    Raises:
-        ValueError: on a shape or dtype mismatch.
-    """
-    if len(prior.shape) != 2 or prior.shape[1] != 2:
-        raise ValueError(f"prior: expected shape [B, 2], got {tuple(prior.shape)}")
-    if len(next_beliefs.shape) != 2 or next_beliefs.shape[1] < 2 or next_beliefs.shape[1] % 2:
-        raise ValueError(f"next_beliefs: expected shape [B, 2A], got {tuple(next_beliefs.shape)}")
+    """`adfq.core.adfq_rho_update`, vectorised (its docstring has the arguments)."""
     p, nb = _array(prior), _array(next_beliefs)
     a = nb.shape[1] // 2
     q = _prepare(
@@ -415,21 +354,7 @@ def fast_adfq_update(
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fast ADFQ posterior of Q(s, a) (Eq 4.31), O(A) per transition.
-
-    The mixture components are the IVW averages (mubar_b, varbar_b) of Eq 4.26
-    with weights c_b nu_b, where nu_b = eps if mubar_b lies below the largest
-    competing TD target (b+ for b != b+, b2+ for b = b+) and 1 otherwise.
-
-    Args: as `adfq_update`, plus `eps` in [0, 1], the thesis's epsilon of Eq 4.27
-        (0: the limit eps -> 0, see the module docstring).
-
-    Returns:
-        (post_mean [B], post_var [B]) in the dtype and on the device of `prior_mean`.
-
-    Raises:
-        ValueError: on a shape or dtype mismatch, or eps outside [0, 1].
-    """
+    """`adfq.core.fast_adfq_update`, vectorised (its docstring has the arguments)."""
     if not 0.0 <= eps <= 1.0:
         raise ValueError(f"eps: must be in [0, 1] (got {eps})")
     q = _prepare(
