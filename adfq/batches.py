@@ -1,16 +1,51 @@
 """Transition batches in the one layout the wire, the replay and the loss share.
 
-`transition_rows` builds the TensorDict `[N]` an actor sends
-(`services.plumbing.wire.TRANSITION_COLUMNS`,
-TorchRL's keys) from per-transition arrays, so no caller spells the nested keys out by hand.
+`transition_columns` builds the flat `name -> numpy array` columns of N transitions
+(`services.plumbing.wire.TRANSITION_COLUMNS`, TorchRL's keys flattened with "."), which a
+torch-free actor sends as they are; `transition_rows` makes the nested TensorDict `[N]` of the
+same columns. No caller spells the keys out by hand.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-from tensordict import TensorDict
+import numpy as np
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
+
+
+def transition_columns(
+    observation: Any,
+    action: Any,
+    reward: Any,
+    next_observation: Any,
+    terminated: Any,
+    truncated: Any,
+    weights_version: Any,
+) -> dict[str, np.ndarray]:
+    """The flat columns of N transitions.
+
+    Arguments are numpy arrays or CPU tensors (`[N]` or `[N, 1]` for the reward and flags),
+    `weights_version` an int or `[N]`; `done` is `terminated | truncated`. Dtypes are kept, so
+    a wrong one still fails `encode`.
+    """
+    obs = np.asarray(observation)
+    n = obs.shape[0]
+    term = np.asarray(terminated).reshape(n, 1)
+    trunc = np.asarray(truncated).reshape(n, 1)
+    version = np.asarray(weights_version)
+    return {
+        "observation": obs,
+        "action": np.asarray(action),
+        "next.observation": np.asarray(next_observation),
+        "next.reward": np.asarray(reward).reshape(n, 1),
+        "next.done": term | trunc,
+        "next.terminated": term,
+        "next.truncated": trunc,
+        "weights_version": np.broadcast_to(version, (n,)).copy() if version.ndim == 0 else version,
+    }
 
 
 def transition_rows(
@@ -22,30 +57,13 @@ def transition_rows(
     truncated: Any,
     weights_version: Any,
 ) -> TensorDict:
-    """A TensorDict `[N]` in the `services.plumbing.wire.TRANSITION_COLUMNS` layout from
-    per-transition tensors.
+    """The TensorDict `[N]` of `transition_columns(...)` (nested keys, shared memory)."""
+    import torch
+    from tensordict import TensorDict
 
-    Arguments are torch tensors or numpy arrays (`[N]` or `[N, 1]` for the reward and flags),
-    `weights_version` an int or `[N]`; `done` is `terminated | truncated`. Dtypes are kept, so
-    a wrong one still fails `encode`.
-    """
-    obs = torch.as_tensor(observation)
-    n = obs.shape[0]
-    term = torch.as_tensor(terminated).reshape(n, 1)
-    trunc = torch.as_tensor(truncated).reshape(n, 1)
-    version = torch.as_tensor(weights_version)
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": torch.as_tensor(action),
-            "next": {
-                "observation": torch.as_tensor(next_observation),
-                "reward": torch.as_tensor(reward).reshape(n, 1),
-                "done": term | trunc,
-                "terminated": term,
-                "truncated": trunc,
-            },
-            "weights_version": version.expand(n) if version.dim() == 0 else version,
-        },
-        batch_size=[n],
+    columns = transition_columns(
+        observation, action, reward, next_observation, terminated, truncated, weights_version
     )
+    n = columns["observation"].shape[0]
+    flat = {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in columns.items()}
+    return TensorDict(flat, batch_size=[n]).unflatten_keys(".")

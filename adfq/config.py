@@ -179,6 +179,11 @@ class ActorConfig(_Model):
         description="seconds without an acknowledgement from replay before an actor resends "
         "its unacknowledged messages (replay drops the duplicates)",
     )
+    network: Literal["numpy", "torch"] = Field(
+        default="numpy",
+        description="what an actor process acts with: the network's numpy twin (no torch in "
+        "the process, a third of the memory) or the torch network itself",
+    )
     apex_eps: bool = Field(
         default=False,
         description="fixed per-actor epsilon eps_i = base^(1 + i*alpha/(N-1)) (Ape-X)",

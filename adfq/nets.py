@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
+from adfq.numpy_nets import ATTN_MAP_SHAPE, ATTN_PADDING
+
 if TYPE_CHECKING:
     import gymnasium
 
@@ -42,9 +44,6 @@ __all__ = [
     "build_network",
     "make_body",
 ]
-
-ATTN_MAP_SHAPE: tuple[int, int, int] = (5, 25, 25)
-"""(channels, height, width) of the ATTN egocentric map at the front of its observation."""
 
 _ATTN_MAP_SIZE = math.prod(ATTN_MAP_SHAPE)
 
@@ -77,15 +76,6 @@ class MLPBody(nn.Module):
         return self.layers(obs.flatten(1).float())
 
 
-_ATTN_PADDING: dict[str, tuple[tuple[int, int, int, int] | None, ...]] = {
-    # (left, right, top, bottom) zero padding before each of the two convs.
-    "valid": (None, None),
-    # TensorFlow's SAME: out = ceil(in / stride), the extra padding row/column at the end:
-    # 25 -> 9 (pad 3 = 1 + 2), 9 -> 5 (pad 2 = 1 + 1).
-    "same": ((1, 2, 1, 2), (1, 1, 1, 1)),
-}
-
-
 def _conv_side(height: int, pads: tuple[tuple[int, int, int, int] | None, ...]) -> int:
     """Side of the ATTN body's last feature map (kernels 4 and 3, strides 3 and 2)."""
     for (kernel, stride), pad in zip(((4, 3), (3, 2)), pads, strict=True):
@@ -98,8 +88,8 @@ class ATTNBody(nn.Module):
 
     def __init__(self, in_dim: int, hidden: Sequence[int], padding: str = "valid") -> None:
         super().__init__()
-        if padding not in _ATTN_PADDING:
-            raise ValueError(f"net.conv_padding: must be one of {sorted(_ATTN_PADDING)}")
+        if padding not in ATTN_PADDING:
+            raise ValueError(f"net.conv_padding: must be one of {sorted(ATTN_PADDING)}")
         if in_dim <= _ATTN_MAP_SIZE:
             raise ValueError(
                 f"ATTN observation must hold the {ATTN_MAP_SHAPE} map plus features: "
@@ -107,7 +97,7 @@ class ATTNBody(nn.Module):
             )
         self.num_features = in_dim - _ATTN_MAP_SIZE
         channels, height, _ = ATTN_MAP_SHAPE
-        pads = _ATTN_PADDING[padding]
+        pads = ATTN_PADDING[padding]
         layers: list[nn.Module] = []
         for pad, conv in zip(
             pads,
@@ -207,7 +197,7 @@ def make_body(
         body: "mlp", "attn" or "nature_cnn".
         obs_shape: shape of one observation (without the batch dimension).
         hidden: hidden layer widths of the MLP part.
-        conv_padding: ATTN only: "valid" or "same" (see ``_ATTN_PADDING``).
+        conv_padding: ATTN only: "valid" or "same" (see ``ATTN_PADDING``).
 
     Returns:
         The body module mapping [B, *obs_shape] to [B, out_dim].

@@ -10,7 +10,8 @@ actor's stream is reproducible and the same either way. The
 behaviour policy is Thompson sampling or epsilon-greedy (annealed on the run's global step estimate
 ``local env steps x num_actors``, or a fixed Ape-X epsilon per actor).
 
-Transitions are TensorDicts [N] (N = envs x steps) in the one layout the replay stores and the
+Transitions are TensorDicts [N] (N = envs x steps; with the numpy network, the same columns
+flat, ``adfq.batches.transition_columns``) in the one layout the replay stores and the
 loss reads (``services.plumbing.wire.TRANSITION_COLUMNS``): ``observation`` (float32, or uint8 for
 images),
 ``action`` int64, ``next`` with ``observation`` (the true next observation, also at an episode
@@ -24,20 +25,21 @@ import os
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
-import torch
-from tensordict import TensorDict
 
-from adfq.batches import transition_rows
+from adfq.actions import LinearSchedule, Policy, apex_epsilon, rho_bounds
+from adfq.batches import transition_columns, transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
-from adfq.nets import build_network
-from adfq.policies import LinearSchedule, Policy, apex_epsilon, rho_bounds
+from adfq.numpy_nets import NumpyNetwork
 from envs import env_factory
 from services.actor import vector
 from services.plumbing import wire
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 __all__ = ["ActorCore", "make_env_factory"]
 
@@ -57,6 +59,10 @@ class ActorCore:
             ``env.vector = "async"`` it must pickle.
         incarnation: identifies this start of the actor; a fresh random value by default so a
             restarted actor is told apart from the old one by replay.
+        network: "torch" acts with the run's torch network (seeded initial weights until the
+            first ``set_weights``; transitions are TensorDicts); "numpy" with its numpy twin
+            (``adfq.numpy_nets``), which never imports torch: uniformly random actions until
+            the first weights, transitions as flat numpy columns (``actor.network``).
 
     Raises:
         ValueError: when the env's action space is not Discrete.
@@ -69,8 +75,12 @@ class ActorCore:
         env_factory: Callable[[], gym.Env] | None = None,
         *,
         incarnation: int | None = None,
+        network: Literal["torch", "numpy"] = "torch",
     ) -> None:
+        if network not in ("torch", "numpy"):
+            raise ValueError(f"actor.network: must be 'torch' or 'numpy' (got {network!r})")
         self.cfg = cfg
+        self.network = network
         self.actor_id = actor_id
         self.incarnation = (
             incarnation if incarnation is not None else int.from_bytes(os.urandom(6), "little")
@@ -109,7 +119,7 @@ class ActorCore:
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self._finished: list[dict[str, Any]] = []
-        self._pending: list[tuple[torch.Tensor, ...]] = []
+        self._pending: list[_Step] = []
         self._pending_count = 0
         self.seq = 0
         self._rate_t0 = time.perf_counter()
@@ -122,10 +132,18 @@ class ActorCore:
             raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
         self.num_actions = int(space.n)
         self.observation_space = self.envs.single_observation_space
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(derive_seed(cfg.seed, "actor-net", actor_id))
-            self.net = build_network(cfg, self.observation_space, self.num_actions)
-        self.net.eval().requires_grad_(False)
+        if self.network == "numpy":
+            shape = self.observation_space.shape
+            self.net: Any = NumpyNetwork.from_config(cfg, shape, self.num_actions)
+        else:
+            import torch
+
+            from adfq.nets import build_network
+
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(derive_seed(cfg.seed, "actor-net", actor_id))
+                self.net = build_network(cfg, self.observation_space, self.num_actions)
+            self.net.eval().requires_grad_(False)
         self._obs = vector.reset(
             self.envs, [derive_seed(cfg.seed, "env", actor_id, i) for i in range(self.num_envs)]
         )
@@ -135,8 +153,9 @@ class ActorCore:
         """Estimate of the run's total env steps: this actor's steps x the number of actors."""
         return self.env_steps * self.cfg.actor.num_actors
 
-    def set_weights(self, state_dict: dict[str, torch.Tensor], version: int) -> bool:
-        """Adopt weights if ``version`` is newer than the current one.
+    def set_weights(self, state_dict: dict[str, Any], version: int) -> bool:
+        """Adopt weights (tensors, or numpy arrays for the numpy network) if ``version`` is
+        newer than the current one.
 
         Returns:
             True if swapped, False if the version was not newer (stale or repeated message).
@@ -150,9 +169,9 @@ class ActorCore:
         self.version = version
         return True
 
-    def step_envs(self) -> TensorDict:
+    def step_envs(self) -> TensorDict | dict[str, np.ndarray]:
         """Act once in every env; the transitions of this step, [E] (layout in module doc)."""
-        return _rows([self._act()])
+        return self._rows([self._act()])
 
     def act(self) -> None:
         """Act once in every env and keep the transitions for the next ``take``: many steps
@@ -160,12 +179,12 @@ class ActorCore:
         self._pending.append(self._act())
         self._pending_count += self.num_envs
 
-    def take(self) -> TensorDict | None:
+    def take(self) -> TensorDict | dict[str, np.ndarray] | None:
         """The transitions of every ``act`` since the last ``take``/``flush``, [N] in step
         order, or None if there are none."""
         if not self._pending:
             return None
-        data = _rows(self._pending)
+        data = self._rows(self._pending)
         self._pending = []
         self._pending_count = 0
         return data
@@ -174,9 +193,8 @@ class ActorCore:
         """Act once in every env: this step's columns, as numpy arrays and Python lists (the
         tensors are made once per TensorDict, in ``_rows``)."""
         obs = self._obs
-        with torch.no_grad():
-            chosen = self.policy(self.net(torch.from_numpy(obs)), self.global_step)
-        next_obs, reward, term, trunc, self._obs = vector.step(self.envs, chosen.numpy())
+        chosen = self._choose(obs)
+        next_obs, reward, term, trunc, self._obs = vector.step(self.envs, chosen)
         actions, rewards = chosen.tolist(), reward.tolist()
         terms, truncs = term.tolist(), trunc.tolist()
         for i in range(self.num_envs):
@@ -186,6 +204,24 @@ class ActorCore:
                 self._end_episode(i, truncated=truncs[i] and not terms[i])
         self.env_steps += self.num_envs
         return obs, actions, rewards, next_obs, terms, truncs, self.version
+
+    def _choose(self, obs: np.ndarray) -> np.ndarray:
+        """[E] int64 actions of the behaviour policy for observations [E, *obs]."""
+        if self.network == "numpy":
+            if not self.net.loaded:
+                return self.policy.uniform(self.num_envs, self.num_actions)
+            return self.policy(self.net(obs), self.global_step)
+        import torch
+
+        with torch.no_grad():
+            return self.policy(self.net(torch.from_numpy(obs)), self.global_step)
+
+    def _rows(self, steps: list[_Step]) -> TensorDict | dict[str, np.ndarray]:
+        """The transitions [N] (N = steps x envs, in step order) of some ``_act`` results: a
+        TensorDict, or flat numpy columns for the numpy network."""
+        columns = _columns(steps)
+        build = transition_columns if self.network == "numpy" else transition_rows
+        return build(*columns)
 
     def _end_episode(self, i: int, truncated: bool) -> None:
         self.episodes += 1
@@ -263,8 +299,9 @@ _Step = tuple[np.ndarray, list[int], list[float], np.ndarray, list[bool], list[b
 weights version."""
 
 
-def _rows(steps: list[_Step]) -> TensorDict:
-    """The TensorDict [N] (N = steps x envs, in step order) of some ``_act`` results."""
+def _columns(steps: list[_Step]) -> tuple[np.ndarray, ...]:
+    """obs, actions, rewards, next obs, terminated, truncated, versions of some ``_act``
+    results, each [N] (or [N, *obs]) in step order."""
     columns = list(zip(*steps, strict=True))
     if len(steps) == 1:
         obs, next_obs = columns[0][0], columns[3][0]
@@ -275,12 +312,12 @@ def _rows(steps: list[_Step]) -> TensorDict:
         for column in (columns[1], columns[2], columns[4], columns[5])
     )
     versions = [v for v, step in zip(columns[6], columns[1], strict=True) for _ in step]
-    return transition_rows(
-        torch.from_numpy(obs),
-        torch.tensor(actions, dtype=torch.int64),
-        torch.tensor(rewards, dtype=torch.float32),
-        torch.from_numpy(next_obs),
-        torch.tensor(terms),
-        torch.tensor(truncs),
-        torch.tensor(versions, dtype=torch.int64),
+    return (
+        obs,
+        np.asarray(actions, dtype=np.int64),
+        np.asarray(rewards, dtype=np.float32),
+        next_obs,
+        np.asarray(terms, dtype=bool),
+        np.asarray(truncs, dtype=bool),
+        np.asarray(versions, dtype=np.int64),
     )

@@ -50,7 +50,7 @@ class ActorService:
 
     def __init__(self, shell: ServiceShell, actor_id: int) -> None:
         self.shell = shell
-        self.core = ActorCore(shell.cfg, actor_id)
+        self.core = ActorCore(shell.cfg, actor_id, network=shell.cfg.actor.network)
         self.actor_key = str(actor_id)
         keys = shell.keys
         self.weights_in = shell.own(
@@ -72,7 +72,8 @@ class ActorService:
         self.waited_s = 0.0
 
     def _adopt(self, data: bytes) -> None:
-        msg = self.shell.decode(data, wire.Weights, "weights")
+        numpy = self.core.network == "numpy"
+        msg = self.shell.decode(data, wire.Weights, "weights", numpy_tensors=numpy)
         if msg is None:
             return
         if not self.ceiling.allows(msg.version):

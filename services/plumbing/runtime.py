@@ -12,7 +12,9 @@ finish the MCAP file) and exit 0.
 from __future__ import annotations
 
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -245,14 +247,16 @@ def run_service(
     endpoints: Endpoints,
     build: Callable[[ServiceShell], _Service],
 ) -> None:
-    """A service process's life: logging, one torch thread, shell, `build(shell).run()`, close."""
-    import torch
-
+    """A service process's life: logging, shell, `build(shell).run()` on one torch thread
+    (torch only where the service imported it: a numpy actor never loads it), close."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     configure_logging(role, service_id)
-    torch.set_num_threads(1)
     shell = ServiceShell(role, service_id, resolve_run(run_dir), run_dir, endpoints)
     try:
-        build(shell).run()
+        service = build(shell)
+        if (torch := sys.modules.get("torch")) is not None:
+            torch.set_num_threads(1)
+        service.run()
     finally:
         shell.close()
     if shell.superseded:

@@ -204,7 +204,8 @@ class Rows:
 
     On the wire each column is one safetensors array named by its flattened key; `decode`
     checks them as `Array`s and hands back the nested TensorDict (`next.reward` ->
-    `td["next", "reward"]`), sharing memory with the decoded arrays.
+    `td["next", "reward"]`), sharing memory with the decoded arrays. `encode` also takes the
+    flat columns themselves (a `str -> numpy array` dict), which a torch-free actor builds.
     """
 
     columns: Mapping[str, Array]
@@ -212,7 +213,8 @@ class Rows:
 
 @dataclass(frozen=True)
 class Tensors:
-    """All of a message's arrays as a flat `name -> torch.Tensor` dict (non-empty, finite)."""
+    """All of a message's arrays as a flat `name -> torch.Tensor` dict (non-empty, finite);
+    `decode(..., numpy_tensors=True)` gives numpy arrays instead and never imports torch."""
 
 
 def rule(spec: Meta | Array | Tensors | Rows, doc: str) -> Any:
@@ -307,9 +309,13 @@ class TransitionBatch:
     seq: int = rule(COUNT, "per-incarnation sequence number 0, 1, ...; gaps mean lost batches")
     weights_version: int = rule(COUNT, "oldest weights version the actor acted with")
     env_id: str = rule(TEXT, "gymnasium id of the environment")
-    data: TensorDict = rule(Rows(TRANSITION_COLUMNS), "`[N]` in `TRANSITION_COLUMNS` layout")
+    data: TensorDict | dict[str, np.ndarray] = rule(
+        Rows(TRANSITION_COLUMNS), "`[N]` in `TRANSITION_COLUMNS` layout (or its flat columns)"
+    )
 
     def __len__(self) -> int:
+        if isinstance(self.data, dict):
+            return int(next(iter(self.data.values())).shape[0])
         return int(self.data.batch_size[0])
 
 
@@ -388,7 +394,9 @@ class Weights:
 
     version: int = rule(COUNT, "monotonically increasing weights version, >= 0")
     learner_step: int = rule(COUNT, "learner update count when the weights were taken, >= 0")
-    state_dict: dict[str, torch.Tensor] = rule(Tensors(), "`module.state_dict()`; decoded on CPU")
+    state_dict: dict[str, torch.Tensor] | dict[str, np.ndarray] = rule(
+        Tensors(), "`module.state_dict()`; decoded on CPU"
+    )
 
 
 @message_kind
@@ -435,7 +443,10 @@ M = TypeVar("M", bound=Message)
 
 
 def _row_arrays(td: Any) -> dict[str, np.ndarray]:
-    """The numpy views of a TensorDict's flattened columns (shared memory, CPU)."""
+    """The numpy views of a TensorDict's flattened columns (shared memory, CPU), or the flat
+    columns a torch-free actor gave as they are."""
+    if isinstance(td, dict) and all(isinstance(v, np.ndarray) for v in td.values()):
+        return td
     from tensordict import TensorDictBase
 
     if not isinstance(td, TensorDictBase):
@@ -508,6 +519,7 @@ def decode(
     max_bytes: int = ...,
     obs_shape: tuple[int, ...] | None = ...,
     obs_dtype: np.dtype | None = ...,
+    numpy_tensors: bool = ...,
 ) -> M: ...
 @overload
 def decode(
@@ -518,6 +530,7 @@ def decode(
     max_bytes: int = ...,
     obs_shape: tuple[int, ...] | None = ...,
     obs_dtype: np.dtype | None = ...,
+    numpy_tensors: bool = ...,
 ) -> Message: ...
 def decode(
     data: bytes | bytearray,
@@ -527,6 +540,7 @@ def decode(
     max_bytes: int = DEFAULT_MAX_BYTES,
     obs_shape: tuple[int, ...] | None = None,
     obs_dtype: np.dtype | None = None,
+    numpy_tensors: bool = False,
 ) -> Message:
     """Decode and validate a message of (one of) the class(es) `expected` for run `run`.
 
@@ -537,6 +551,8 @@ def decode(
         max_bytes: payloads longer than this are rejected before parsing.
         obs_shape: if given, the observations' shape `obs.shape[1:]` must equal it.
         obs_dtype: if given, the observations' dtype must equal it.
+        numpy_tensors: a `Tensors` field (weights) comes back as numpy arrays, without
+            importing torch; tensors numpy cannot hold (bfloat16) are rejected as malformed.
 
     Raises:
         WireError: with `kind` saying what was wrong; nothing else is raised for any bytes.
@@ -562,13 +578,17 @@ def decode(
     try:  # the loader checks what it reads: header size, offsets, lengths, dtypes
         if layout.tensors is None:
             arrays = _load_numpy(bytes(data))
+        elif numpy_tensors:
+            fields[layout.tensors] = _load_numpy(bytes(data))
         else:
             from safetensors.torch import load as load_torch
 
             fields[layout.tensors] = load_torch(bytes(data))
     except Exception as exc:
         raise WireError(Problem.MALFORMED, f"safetensors could not load the arrays: {exc}") from exc
-    if layout.tensors is not None:
+    if layout.tensors is not None and numpy_tensors:
+        _check_numpy_tensors(fields[layout.tensors])
+    elif layout.tensors is not None:
         _check_tensors(fields[layout.tensors])
     elif layout.rows is not None:
         _check_arrays(arrays, layout.columns, obs_shape, obs_dtype)
@@ -682,6 +702,16 @@ def _check_tensors(state_dict: Any) -> None:
         else:
             finite = not tensor.is_floating_point() or bool(torch.isfinite(tensor).all())
         if not finite:
+            raise WireError(Problem.NONFINITE, f"state_dict[{name!r}] holds NaN or inf")
+
+
+def _check_numpy_tensors(state_dict: dict[str, np.ndarray]) -> None:
+    """The numpy twin of `_check_tensors`, for a decoded `Tensors` field."""
+    if not state_dict:
+        raise WireError(Problem.MISSING, "state_dict is empty")
+    for name, array in state_dict.items():
+        TEXT.check("state_dict key", name)
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
             raise WireError(Problem.NONFINITE, f"state_dict[{name!r}] holds NaN or inf")
 
 
