@@ -320,6 +320,11 @@ class EvaluatorConfig(_Model):
     )
     episodes: int = Field(default=5, ge=1, le=10_000, description="episodes per evaluation")
     eps: float = Field(default=0.05, ge=0.0, le=1.0, description="epsilon of the evaluation policy")
+    network: Literal["numpy", "torch"] = Field(
+        default="numpy",
+        description="what the evaluator process plays: the network's numpy twin (no torch in "
+        "the process) or the torch network itself",
+    )
     protocol_episodes: int = Field(
         default=3,
         ge=0,

@@ -1,8 +1,9 @@
-"""Behaviour and evaluation policies over torch networks (thesis 5.4, 7.3).
+"""Behaviour and evaluation policies over a run's network (thesis 5.4, 7.3).
 
 The action rules themselves (Thompson sampling, epsilon-greedy, greedy, the schedules) are
 numpy functions in ``adfq.actions``, re-exported here, so the same rule acts for a torch network
-and for the numpy network a torch-free actor runs.
+and for its numpy twin (``adfq.numpy_nets``). Importing this module does not import torch, so
+a torch-free actor or evaluator can use it.
 
 The evaluation policy (``NetworkPolicy``) is epsilon-greedy on a trained network's means (Q
 for DQN, mu for ADFQ), as every thesis protocol evaluates (sections 4.4, 5.4, 7.4.3); one class
@@ -13,10 +14,9 @@ one bad choice against a wall for the rest of an episode.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from adfq.actions import (
     LinearSchedule,
@@ -27,6 +27,10 @@ from adfq.actions import (
     rho_bounds,
     thompson_actions,
 )
+from adfq.numpy_nets import NumpyNetwork
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "LinearSchedule",
@@ -44,6 +48,8 @@ __all__ = [
 
 def build_eval_network(cfg: Any, obs_space: Any, num_actions: int) -> torch.nn.Module:
     """The run's network in eval mode without gradients (weights are loaded afterwards)."""
+    import torch
+
     from adfq.config import derive_seed
     from adfq.nets import build_network
 
@@ -68,12 +74,15 @@ class NetworkPolicy:
     overestimation input.
 
     Args:
-        net: the network (a Q network, or a Q-belief network returning ``(mu, rho)``).
+        net: the network (a Q network, or a Q-belief network returning ``(mu, rho)``): a torch
+            module, or its ``NumpyNetwork`` twin.
         eps: probability of a uniformly random action.
         seed: seed of the epsilon draws.
     """
 
-    def __init__(self, net: torch.nn.Module, eps: float = 0.0, seed: int = 0) -> None:
+    def __init__(
+        self, net: torch.nn.Module | NumpyNetwork, eps: float = 0.0, seed: int = 0
+    ) -> None:
         self.net = net
         self.policy = Policy("egreedy", seed=seed, fixed_eps=eps)
         self.last_value: float | None = None
@@ -95,10 +104,18 @@ class NetworkPolicy:
         return cls(net, eps, seed)
 
     def act(self, obs: Any) -> int:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-        with torch.no_grad():
+        x = np.asarray(obs)[None]
+        if x.dtype != np.uint8:  # uint8 frames stay uint8: the network scales them by 1/255
+            x = x.astype(np.float32, copy=False)
+        if isinstance(self.net, NumpyNetwork):
             out = self.net(x)
-        values = (out[0] if isinstance(out, tuple) else out).cpu().numpy()
+            values = out[0] if isinstance(out, tuple) else out
+        else:
+            import torch
+
+            with torch.no_grad():
+                result = self.net(torch.from_numpy(x))
+            values = (result[0] if isinstance(result, tuple) else result).cpu().numpy()
         action = int(self.policy(values, 0)[0])
         self.last_value = float(values[0, action])
         return action

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import torch
+import numpy as np
 
 from services.plumbing.atomic import load_latest, write_durably
 
@@ -41,7 +41,7 @@ def read_best(path: Path, log: logging.Logger) -> dict[str, Any]:
     from safetensors import safe_open
 
     def load(p: Path) -> dict[str, Any]:
-        with safe_open(str(p), framework="pt") as f:
+        with safe_open(str(p), framework="np") as f:
             raw = (f.metadata() or {}).get("meta")
         meta = json.loads(raw) if raw else {}
         if meta.get("schema") != BEST_SCHEMA:
@@ -74,9 +74,10 @@ class BestCheckpoint:
             return
         self.score, self.version = meta.get("score"), meta.get("version")
 
-    def offer(self, result: dict[str, Any], state_dict: dict[str, torch.Tensor]) -> bool:
-        """Keep ``state_dict`` if ``result`` beats the best so far; True when it did."""
-        from safetensors.torch import save_file
+    def offer(self, result: dict[str, Any], state_dict: dict[str, Any]) -> bool:
+        """Keep ``state_dict`` (tensors or numpy arrays) if ``result`` beats the best so far;
+        True when it did. The file is the same safetensors either way."""
+        from safetensors.numpy import save_file
 
         score = _score(result)
         if score is None or (self.score is not None and score <= self.score):
@@ -89,10 +90,17 @@ class BestCheckpoint:
             "score": score,
             "results": result,
         }
-        tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in state_dict.items()}
+        tensors = {f"net.{k}": _host(v) for k, v in state_dict.items()}
         metadata = {"meta": json.dumps(meta)}
         write_durably(self.path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
         sidecar = self.path.with_suffix(".json")
         write_durably(sidecar, lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
         self.score, self.version = score, result.get("version")
         return True
+
+
+def _host(value: Any) -> np.ndarray:
+    """A contiguous numpy copy of a tensor (CPU or not) or array."""
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.ascontiguousarray(value)

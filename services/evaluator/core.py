@@ -15,18 +15,19 @@ every multiple of ``evaluator.every_steps`` env steps (transitions summed over a
 when several multiples pass during one evaluation, the next takes the newest weights once and
 the passed ones are counted as skipped.
 
-No sockets, no threads; the Zenoh evaluator service wraps it.
+No sockets, no threads; the Zenoh evaluator service wraps it, with the network's numpy twin
+(``evaluator.network``), so that process never imports torch.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
-import torch
 
 from adfq.config import RunConfig
+from adfq.numpy_nets import NumpyNetwork
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs.protocols import (
     SELECTION_BASE_SEED,
@@ -78,6 +79,8 @@ class EvaluatorCore:
         env_factory: builds one env (``envs.env_factory`` of ``cfg.env`` by default); it is
             used for the protocol's episodes that need no options of their own.
         protocol: instead of the registry's.
+        network: "torch" plays the run's torch network, "numpy" its numpy twin
+            (``adfq.numpy_nets``; the same outputs to float32 rounding, no torch import).
     """
 
     def __init__(
@@ -85,6 +88,7 @@ class EvaluatorCore:
         cfg: RunConfig,
         env_factory: Callable[[], gym.Env] | None = None,
         protocol: EvalProtocol | None = None,
+        network: Literal["torch", "numpy"] = "torch",
     ) -> None:
         from envs import env_factory as make
 
@@ -104,7 +108,13 @@ class EvaluatorCore:
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
         self.num_actions = int(space.n)
-        self.net = build_eval_network(cfg, self.env.observation_space, self.num_actions)
+        if network == "numpy":
+            shape = self.env.observation_space.shape
+            self.net: Any = NumpyNetwork.from_config(cfg, shape, self.num_actions)
+        elif network == "torch":
+            self.net = build_eval_network(cfg, self.env.observation_space, self.num_actions)
+        else:
+            raise ValueError(f"evaluator.network: must be 'torch' or 'numpy' (got {network!r})")
 
     def context(
         self,
@@ -124,7 +134,7 @@ class EvaluatorCore:
 
     def evaluate(
         self,
-        state_dict: dict[str, torch.Tensor],
+        state_dict: dict[str, Any],
         version: int,
         step: int | None = None,
         episodes: int | None = None,
@@ -136,7 +146,8 @@ class EvaluatorCore:
         """Run the protocol with these weights.
 
         Args:
-            state_dict: online network weights (``LearnerCore.state_dict()``).
+            state_dict: online network weights (``LearnerCore.state_dict()``; numpy arrays
+                for the numpy network).
             version: their weights version (echoed in the result).
             step: the run's env step (echoed in the result).
             episodes: episodes per set instead of the config's.

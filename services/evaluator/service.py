@@ -64,7 +64,7 @@ class EvaluatorService:
 
     def __init__(self, shell: ServiceShell) -> None:
         self.shell = shell
-        self.core = EvaluatorCore(shell.cfg)
+        self.core = EvaluatorCore(shell.cfg, network=shell.cfg.evaluator.network)
         self.weights_in = shell.own(
             subscribe(shell.session, shell.keys.weights, capacity=1, keep_latest=True)
         )
@@ -177,7 +177,8 @@ class EvaluatorService:
         owed = (self.schedule.next_due, self.schedule.skipped)
         self.schedule.taken(step)
         data, self._weights = self._weights, None
-        msg = self.shell.decode(data, wire.Weights, "weights")
+        numpy = self.shell.cfg.evaluator.network == "numpy"
+        msg = self.shell.decode(data, wire.Weights, "weights", numpy_tensors=numpy)
         if msg is None:
             return True
         if not self.ceiling.allows(msg.version):  # forged: the due point stays owed

@@ -62,3 +62,19 @@ def test_weights_that_do_not_fit_are_refused_by_name():
     mu, rho = twin(np.zeros((1, 4), np.float32))
     np.testing.assert_allclose(mu, 1.0)
     np.testing.assert_allclose(rho, -np.log(10.0), rtol=1e-6)
+
+
+def test_the_evaluation_policy_feeds_uint8_frames_as_the_learner_does():
+    """Atari frames reach the network as uint8, which it scales by 1/255, as in training."""
+    from adfq.policies import NetworkPolicy
+
+    net = _trained_looking(QNet(make_body("nature_cnn", (4, 84, 84), (32,)), 3))
+    twin = NumpyNetwork("nature_cnn", (4, 84, 84), (32,), 3, belief=False)
+    twin.load_state_dict({k: v.numpy() for k, v in net.state_dict().items()})
+    frames = np.random.default_rng(2).integers(0, 256, (4, 84, 84), dtype=np.uint8)
+    with torch.no_grad():
+        q = net(torch.from_numpy(frames[None]))[0]
+    for model in (net, twin):
+        policy = NetworkPolicy(model, eps=0.0)
+        assert policy.act(frames) == int(q.argmax())
+        assert policy.last_value == pytest.approx(float(q.max()), rel=1e-4)

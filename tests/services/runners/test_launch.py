@@ -99,9 +99,12 @@ def test_launch_two_actors_runs_to_its_budget(tmp_path):
     for role in ("actor", "replay", "learner", "evaluator"):
         last = stats_records(run_dir, role)[-1]
         assert 0 < last["cpu_s"] and 20 < last["rss_mb"] < 8000, (role, last)
-    # The actors act with the numpy network (actor.network): no torch in their processes.
-    actor_rss = max(s["rss_mb"] for s in stats_records(run_dir, "actor"))
-    assert actor_rss < 0.5 * stats_records(run_dir, "learner")[-1]["rss_mb"], actor_rss
+    # Actors and evaluator play the numpy network (actor.network, evaluator.network): no
+    # torch in their processes.
+    learner_rss = stats_records(run_dir, "learner")[-1]["rss_mb"]
+    for role in ("actor", "evaluator"):
+        peak = max(s["rss_mb"] for s in stats_records(run_dir, role))
+        assert peak < 0.5 * learner_rss, (role, peak, learner_rss)
     cpu = [s["cpu_s"] for s in learner]
     assert cpu == sorted(cpu)
     per_update = [s["cpu_per_update_ms"] for s in learner if s.get("cpu_per_update_ms")]
