@@ -1,12 +1,13 @@
-"""Memory per role: the main job's services with torch actors and with numpy actors, side by side.
+"""Memory per role: the main job with torch or numpy actors and evaluator, side by side.
 
 Runs `adfq-train launch` twice as a user does (a real subprocess, the default `attn` preset,
-`--actors N`, a short `--steps` budget), once with `--set actor.network=torch` and once with
-the default `numpy`, and samples every service's `/proc/<pid>/smaps_rollup` each second
-(found through `launch.json`). Per role it reports the peak RSS (what `top` shows; shared
-library pages count in every process), PSS (shared pages split between the processes that map
-them) and USS (pages only this process holds: what one more actor costs), then how many actors
-of each kind fit beside one learner, replay and evaluator in `--memory-gb`.
+`--actors N`, a short `--steps` budget), once with `--set actor.network=torch --set
+evaluator.network=torch` and once with the defaults (`numpy`), and samples every service's
+`/proc/<pid>/smaps_rollup` each second (found through `launch.json`). Per role it reports the
+peak RSS (what `top` shows; shared library pages count in every process), PSS (shared pages
+split between the processes that map them) and USS (pages only this process holds: what one
+more actor costs), then how many actors of each kind fit beside one learner, replay and
+evaluator in `--memory-gb`.
 
 Run: ``deploy/venv-run python bench/role_memory.py [--actors 2] [--steps 3000] [--memory-gb 24]``.
 """
@@ -44,12 +45,13 @@ def memory_mb(pid: int) -> dict[str, float] | None:
 
 
 def run(network: str, actors: int, steps: int) -> dict[str, dict[str, float]]:
-    """Peak memory per service of one short main job with `actor.network = network`."""
+    """Peak memory per service of one short main job whose actors and evaluator play the
+    `network` kind."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"role-memory-{network}-"))
     argv = [
         *(sys.executable, "-m", "services.cli", "launch", "--actors", str(actors)),
         *("--steps", str(steps), "--run-dir", str(run_dir)),
-        *("--set", f"actor.network={network}"),
+        *("--set", f"actor.network={network}", "--set", f"evaluator.network={network}"),
     ]
     log = run_dir / "launch.log"
     with log.open("w") as out:
@@ -58,7 +60,7 @@ def run(network: str, actors: int, steps: int) -> dict[str, dict[str, float]]:
     tail = log.read_text()[-2000:]
     shutil.rmtree(run_dir, ignore_errors=True)
     if proc.returncode != 0:
-        raise SystemExit(f"launch with actor.network={network} failed:\n{tail}")
+        raise SystemExit(f"launch with {network} actors and evaluator failed:\n{tail}")
     return peaks
 
 
