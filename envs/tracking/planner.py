@@ -68,6 +68,8 @@ class SearchPlanner:
         distance_weight: weight of the tie-breaking distance to the nearest belief (per metre).
         cell: spatial pruning bin in metres.
         heading_bins: heading bins for pruning.
+        goal: an (x, y) point the tie-breaking distance is measured to instead of the nearest
+            belief mean (a scripted search sets it to its next waypoint); None: the beliefs.
     """
 
     horizon: int = 12
@@ -78,6 +80,7 @@ class SearchPlanner:
     distance_weight: float = 0.01
     cell: float = 0.5
     heading_bins: int = 12
+    goal: np.ndarray | None = None
     stats: PlanStats = field(default_factory=PlanStats)
 
     def __post_init__(self) -> None:
@@ -163,10 +166,11 @@ class SearchPlanner:
             logdet = np.linalg.slogdet(child_cov)[1]  # [K, n]
             child_val = value[parent] - logdet.sum(axis=1)
             child_cov = a_mat @ child_cov @ a_mat.T + w_mat
+            points = mean[:, :2] if self.goal is None else np.asarray(self.goal)[None, :2]
             dist = np.min(
                 np.hypot(
-                    mean[None, :, 0] - child_pose[:, None, 0],
-                    mean[None, :, 1] - child_pose[:, None, 1],
+                    points[None, :, 0] - child_pose[:, None, 0],
+                    points[None, :, 1] - child_pose[:, None, 1],
                 ),
                 axis=1,
             )

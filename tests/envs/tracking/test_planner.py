@@ -71,3 +71,18 @@ def test_bad_config():
         SearchPlanner(horizon=3, controls_per_plan=5)
     with pytest.raises(RuntimeError, match="reset"):
         SearchPlanner().act(None)
+
+
+def test_a_goal_replaces_the_belief_as_what_an_unobserved_search_heads_for():
+    env = TargetTrackingV1Env(map_name="empty", a2b=(15, 16), b2t=(0, 1), episode_len=40)
+    env.reset(seed=3)
+    start = env.agent[:2].copy()
+    belief = env.belief.mean[0, :2].copy()
+    goal = start + (start - belief)  # the opposite way from the belief
+    planner = SearchPlanner(horizon=6, time_budget=None, beam_width=32, goal=goal)
+    planner.reset(env)
+    for _ in range(20):
+        env.step(planner.act(None))
+    moved = env.agent[:2]
+    assert np.linalg.norm(moved - goal) < np.linalg.norm(start - goal) - 5.0
+    assert np.linalg.norm(moved - belief) > np.linalg.norm(start - belief)

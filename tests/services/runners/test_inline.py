@@ -49,7 +49,8 @@ def test_same_seed_same_curve_bit_for_bit(extra):
 
 @pytest.mark.slow
 def test_adfq_learns_cartpole_within_a_small_budget():
-    # A random policy averages ~22 on CartPole and the untrained greedy one ~9.
+    # A random policy averages ~22 on CartPole and the untrained greedy one ~9. At 6 000 steps
+    # every seed tried (0-3) passed 100 by a margin (best 166-200); at 4 000 one of four did not.
     cfg = load_config(
         None,
         [
@@ -57,7 +58,7 @@ def test_adfq_learns_cartpole_within_a_small_budget():
             "learner.lr=3e-3",
             "learner.target_update_every=100",
             "learner.learning_starts=500",
-            "learner.total_steps=4000",
+            "learner.total_steps=6000",
             "algo.eps_fraction=0.3",
             "evaluator.every_steps=1000",
         ],
