@@ -83,8 +83,60 @@ class SweepSearch:
         return self.planner.act(obs)
 
 
+MAP_SIZE = 5 * 25 * 25
+NEAR_AHEAD = (slice(0, 8), slice(9, 16))
+"""Rows and columns of the occupancy patch (ch 0) within about 3 m ahead and 1.2 m aside."""
+MAX_REACH_M = 22.0
+"""Beyond this distance from the belief the frontier search heads back toward it."""
+
+
+def _action(v: float, w: float) -> int:
+    """The index of the (v, omega) motion primitive."""
+    from envs.tracking.agent import ACTIONS
+
+    return int(np.argmin(np.abs(ACTIONS[:, 0] - v) + np.abs(ACTIONS[:, 1] - w)))
+
+
+class FrontierSearch:
+    """A search written on the ATTN observation alone: until the target is first seen, go
+    where the visit patches show the most cells never looked at (ch 1-4: left, right, ahead,
+    behind; a free cell never scanned reads -1), turning away from an obstacle close ahead
+    (ch 0) and back toward the belief beyond ``MAX_REACH_M``; after that, the planner."""
+
+    def __init__(self, budget: float) -> None:
+        self.planner = SearchPlanner(time_budget=budget)
+
+    def reset(self, env) -> None:
+        self.planner.reset(env)
+        self.found = False
+
+    def act(self, obs) -> int:
+        obs = np.asarray(obs)
+        maps, feats = obs[:MAP_SIZE].reshape(5, 25, 25), obs[MAP_SIZE:]
+        distance, bearing, observed = feats[0], feats[1], feats[5] > 0.5
+        self.found = self.found or bool(observed)
+        if self.found:
+            return self.planner.act(obs)
+        turn = 1.0 if maps[1].sum() <= maps[2].sum() else -1.0  # toward the less visited side
+        if maps[0][NEAR_AHEAD].max() > 0.5:
+            return _action(0.0, turn * np.pi / 2)
+        if distance > MAX_REACH_M:
+            return (
+                _action(1.0, np.sign(bearing) * np.pi / 2)
+                if abs(bearing) > 0.5
+                else _action(3.0, 0.0)
+            )
+        unseen = [(maps[c] < -0.99).sum() for c in (1, 2, 3, 4)]
+        best = int(np.argmax(unseen))
+        if best == 2:
+            return _action(3.0, 0.0)
+        if best == 3:
+            return _action(0.0, turn * np.pi / 2)
+        return _action(1.0, (1.0 if best == 0 else -1.0) * np.pi / 2)
+
+
 def collect(
-    episodes: int, teacher: SearchPlanner | SweepSearch, env_kwargs: dict
+    episodes: int, teacher: SearchPlanner | SweepSearch | FrontierSearch, env_kwargs: dict
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(observations [N, D], teacher actions [N]) of ``episodes`` training-distribution episodes."""
     env = env_factory("adfq/ATTN-v0", env_kwargs)()
@@ -135,7 +187,7 @@ def fit(cfg, obs: torch.Tensor, actions: torch.Tensor, epochs: int, console: Con
 def main() -> None:
     """Collect, fit, evaluate the clone and the planner, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--teacher", choices=("planner", "sweep"), default="planner")
+    parser.add_argument("--teacher", choices=("planner", "sweep", "frontier"), default="planner")
     parser.add_argument("--episodes", type=int, default=60, help="teacher episodes to clone")
     parser.add_argument("--budget", type=float, default=0.2, help="planner seconds per plan")
     parser.add_argument("--epochs", type=int, default=30)
@@ -157,9 +209,11 @@ def main() -> None:
     play(methods, sets, title, console, args.out, args)
 
 
-def _teacher(args) -> SearchPlanner | SweepSearch:
+def _teacher(args) -> SearchPlanner | SweepSearch | FrontierSearch:
     if args.teacher == "sweep":
         return SweepSearch(args.budget)
+    if args.teacher == "frontier":
+        return FrontierSearch(args.budget)
     return SearchPlanner(time_budget=args.budget)
 
 
