@@ -3,7 +3,8 @@
 `transition_columns` builds the flat `name -> numpy array` columns of N transitions
 (`services.plumbing.wire.TRANSITION_COLUMNS`, TorchRL's keys flattened with "."), which a
 torch-free actor sends as they are; `transition_rows` makes the nested TensorDict `[N]` of the
-same columns. No caller spells the keys out by hand.
+same columns (`rows_of`, which the wire's decode uses too). No caller spells the keys out by
+hand.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def transition_columns(
         "next.done": term | trunc,
         "next.terminated": term,
         "next.truncated": trunc,
-        "weights_version": np.broadcast_to(version, (n,)).copy() if version.ndim == 0 else version,
+        "weights_version": np.full(n, version) if version.ndim == 0 else version,
     }
 
 
@@ -58,12 +59,19 @@ def transition_rows(
     weights_version: Any,
 ) -> TensorDict:
     """The TensorDict `[N]` of `transition_columns(...)` (nested keys, shared memory)."""
+    return rows_of(
+        transition_columns(
+            observation, action, reward, next_observation, terminated, truncated, weights_version
+        )
+    )
+
+
+def rows_of(columns: dict[str, np.ndarray]) -> TensorDict:
+    """The nested CPU TensorDict `[N]` of flat columns (`next.reward` -> `td["next", "reward"]`),
+    sharing their memory: what the wire decodes and the replay stores."""
     import torch
     from tensordict import TensorDict
 
-    columns = transition_columns(
-        observation, action, reward, next_observation, terminated, truncated, weights_version
-    )
-    n = columns["observation"].shape[0]
+    n = next(iter(columns.values())).shape[0]
     flat = {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in columns.items()}
-    return TensorDict(flat, batch_size=[n]).unflatten_keys(".")
+    return TensorDict(flat, batch_size=[n], device="cpu").unflatten_keys(".")

@@ -20,8 +20,6 @@ __all__ = ["ATTN_MAP_SHAPE", "ATTN_PADDING", "NumpyNetwork"]
 ATTN_MAP_SHAPE: tuple[int, int, int] = (5, 25, 25)
 """(channels, height, width) of the ATTN egocentric map at the front of its observation."""
 
-_ATTN_CONVS = ((4, 3), (3, 2))
-"""(kernel, stride) of the ATTN body's two convolutions."""
 ATTN_PADDING: dict[str, tuple[tuple[int, int, int, int] | None, ...]] = {
     # (left, right, top, bottom) zero padding before each of the two convs.
     "valid": (None, None),
@@ -30,21 +28,34 @@ ATTN_PADDING: dict[str, tuple[tuple[int, int, int, int] | None, ...]] = {
     "same": ((1, 2, 1, 2), (1, 1, 1, 1)),
 }
 """The ATTN body's ``net.conv_padding`` choices (``adfq.nets`` builds its modules from it)."""
-_NATURE_CONVS = ((8, 4), (4, 2), (3, 1))
+_CONVS = {"attn": ((20, 4, 3), (40, 3, 2)), "nature_cnn": ((32, 8, 4), (64, 4, 2), (64, 3, 1))}
+"""(filters, kernel, stride) of each body's convolutions, as ``adfq.nets`` builds them."""
 
 
-def _conv_relu(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, stride: int) -> np.ndarray:
-    """ReLU(conv2d): x [B, C, H, W], weight [O, C, k, k] -> [B, O, H', W'] (no padding)."""
+def _conv_relu(
+    x: np.ndarray, columns: np.ndarray, bias: np.ndarray, k: int, stride: int
+) -> np.ndarray:
+    """ReLU(conv2d): x [B, C, H, W], the kernel as columns [C*k*k, O] -> [B, O, H', W']."""
     batch, channels, height, width = x.shape
-    out_ch, _, k, _ = weight.shape
     oh, ow = (height - k) // stride + 1, (width - k) // stride + 1
     sb, sc, sh, sw = x.strides
     patches = np.lib.stride_tricks.as_strided(
         x, (batch, oh, ow, channels, k, k), (sb, sh * stride, sw * stride, sc, sh, sw)
     ).reshape(batch * oh * ow, channels * k * k)
-    out = patches @ weight.reshape(out_ch, -1).T + bias
+    out = patches @ columns + bias
     np.maximum(out, 0.0, out=out)
-    return out.reshape(batch, oh, ow, out_ch).transpose(0, 3, 1, 2)
+    return out.reshape(batch, oh, ow, -1).transpose(0, 3, 1, 2)
+
+
+def _conv_indices(pads: tuple[Any, ...]) -> list[int]:
+    """Module indices of the convs in ``body.convs``: a ReLU follows each, and a ZeroPad2d
+    precedes each padded one."""
+    indices, index = [], 0
+    for pad in pads:
+        index += pad is not None
+        indices.append(index)
+        index += 2
+    return indices
 
 
 class NumpyNetwork:
@@ -79,9 +90,16 @@ class NumpyNetwork:
         self.obs_shape = tuple(obs_shape)
         self.num_actions = num_actions
         self.belief = belief
-        self.pads = ATTN_PADDING[conv_padding]
+        convs = _CONVS.get(body, ())
+        pads = ATTN_PADDING[conv_padding] if body == "attn" else (None,) * len(convs)
+        self._plan = [
+            (f"body.convs.{index}", spec, pad)
+            for index, spec, pad in zip(_conv_indices(pads), convs, pads, strict=True)
+        ]
+        self._dense_names = [f"body.layers.{2 * i}" for i in range(len(hidden))] + ["head"]
         self.shapes = self._shapes(hidden)
-        self.params: dict[str, np.ndarray] | None = None
+        self._convs: list[tuple[np.ndarray, np.ndarray, int, int, Any]] = []
+        self._dense: list[tuple[np.ndarray, np.ndarray]] | None = None
 
     @classmethod
     def from_config(cls, cfg: Any, obs_shape: Sequence[int], num_actions: int) -> NumpyNetwork:
@@ -95,47 +113,29 @@ class NumpyNetwork:
             conv_padding=cfg.net.conv_padding,
         )
 
-    def _conv_keys(self) -> list[str]:
-        """State-dict prefixes of the conv layers (ZeroPad2d modules shift the indices)."""
-        if self.body == "nature_cnn":
-            return ["body.convs.0", "body.convs.2", "body.convs.4"]
-        if self.pads[0] is None:
-            return ["body.convs.0", "body.convs.2"]
-        return ["body.convs.1", "body.convs.4"]
-
     def _shapes(self, hidden: Sequence[int]) -> dict[str, tuple[int, ...]]:
         """Every parameter's name and shape, as the torch module's state dict has them."""
         shapes: dict[str, tuple[int, ...]] = {}
-        if self.body == "mlp":
-            width = math.prod(self.obs_shape)
-        else:
-            if self.body == "attn":
-                channels, side, _ = ATTN_MAP_SHAPE
-                layers = [(20, *_ATTN_CONVS[0]), (40, *_ATTN_CONVS[1])]
-                pads = self.pads
-            else:
-                channels, side = self.obs_shape[0], self.obs_shape[1]
-                layers = [(32, *_NATURE_CONVS[0]), (64, *_NATURE_CONVS[1]), (64, *_NATURE_CONVS[2])]
-                pads = (None,) * 3
-            for key, (out_ch, k, stride), pad in zip(self._conv_keys(), layers, pads, strict=True):
-                shapes[f"{key}.weight"], shapes[f"{key}.bias"] = (out_ch, channels, k, k), (out_ch,)
+        width = math.prod(self.obs_shape)
+        if self._plan:
+            channels, side = (ATTN_MAP_SHAPE if self.body == "attn" else self.obs_shape)[:2]
+            for key, (filters, k, stride), pad in self._plan:
+                shapes[f"{key}.weight"] = (filters, channels, k, k)
+                shapes[f"{key}.bias"] = (filters,)
                 side = (side + (pad[0] + pad[1] if pad else 0) - k) // stride + 1
-                channels = out_ch
-            width = channels * side * side
-            if self.body == "attn":
-                width += math.prod(self.obs_shape) - math.prod(ATTN_MAP_SHAPE)
-        for i, out in enumerate(hidden):
-            shapes[f"body.layers.{2 * i}.weight"] = (out, width)
-            shapes[f"body.layers.{2 * i}.bias"] = (out,)
-            width = out
+                channels = filters
+            features = width - math.prod(ATTN_MAP_SHAPE) if self.body == "attn" else 0
+            width = channels * side * side + features
         outputs = 2 * self.num_actions if self.belief else self.num_actions
-        shapes["head.weight"], shapes["head.bias"] = (outputs, width), (outputs,)
+        for name, out in zip(self._dense_names, [*hidden, outputs], strict=True):
+            shapes[f"{name}.weight"], shapes[f"{name}.bias"] = (out, width), (out,)
+            width = out
         return shapes
 
     @property
     def loaded(self) -> bool:
         """Whether weights have been loaded (an actor acts uniformly at random before)."""
-        return self.params is not None
+        return self._dense is not None
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Adopt the weights of the torch network's ``state_dict`` (numpy arrays or tensors).
@@ -155,48 +155,51 @@ class NumpyNetwork:
             value = np.asarray(state_dict[name], dtype=np.float32)
             if value.shape != shape:
                 raise RuntimeError(f"weights {name}: shape {value.shape}, the network has {shape}")
-            params[name] = value.T.copy() if name.endswith("weight") and value.ndim == 2 else value
-        self.params = params
+            params[name] = value
+        # Laid out once for the forward: kernels as [C*k*k, O] columns, dense weights as [in, out].
+        self._convs = [
+            (
+                params[f"{key}.weight"].reshape(filters, -1).T.copy(),
+                params[f"{key}.bias"],
+                k,
+                st,
+                pad,
+            )
+            for key, (filters, k, st), pad in self._plan
+        ]
+        self._dense = [
+            (params[f"{name}.weight"].T.copy(), params[f"{name}.bias"])
+            for name in self._dense_names
+        ]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """[E, *obs_shape] -> (mu, rho) [E, A] each (ADFQ) or Q [E, A] (DQN), float32."""
-        if self.params is None:
+        if self._dense is None:
             raise RuntimeError("no weights loaded yet")
-        p = self.params
-        x = np.asarray(obs).reshape(len(obs), -1)
+        obs = np.asarray(obs)
         if self.body == "nature_cnn":
             frames = obs.astype(np.float32) / 255.0 if obs.dtype == np.uint8 else obs
-            x = self._convs(np.asarray(frames, dtype=np.float32).reshape(-1, *self.obs_shape))
-        elif self.body == "attn":
-            x = x.astype(np.float32, copy=False)
-            split = math.prod(ATTN_MAP_SHAPE)
-            maps = x[:, :split].reshape(-1, *ATTN_MAP_SHAPE)
-            x = np.concatenate([self._convs(maps), x[:, split:]], axis=1)
+            x = self._features(np.asarray(frames, dtype=np.float32).reshape(-1, *self.obs_shape))
         else:
-            x = x.astype(np.float32, copy=False)
-        i = 0
-        while f"body.layers.{i}.weight" in p:
-            x = x @ p[f"body.layers.{i}.weight"] + p[f"body.layers.{i}.bias"]
+            x = obs.reshape(len(obs), -1).astype(np.float32, copy=False)
+            if self.body == "attn":
+                split = math.prod(ATTN_MAP_SHAPE)
+                maps = x[:, :split].reshape(-1, *ATTN_MAP_SHAPE)
+                x = np.concatenate([self._features(maps), x[:, split:]], axis=1)
+        *hidden, (head_w, head_b) = self._dense
+        for weight, bias in hidden:
+            x = x @ weight + bias
             np.maximum(x, 0.0, out=x)
-            i += 2
-        out = x @ p["head.weight"] + p["head.bias"]
+        out = x @ head_w + head_b
         if self.belief:
             return out[:, : self.num_actions], out[:, self.num_actions :]
         return out
 
-    def _convs(self, x: np.ndarray) -> np.ndarray:
+    def _features(self, x: np.ndarray) -> np.ndarray:
         """The conv stack, flattened channels-first as ``nn.Flatten`` does: [B, C*H*W]."""
-        assert self.params is not None
-        strides = _ATTN_CONVS if self.body == "attn" else _NATURE_CONVS
-        pads = self.pads if self.body == "attn" else (None,) * 3
-        for key, (_, stride), pad in zip(self._conv_keys(), strides, pads, strict=True):
+        for columns, bias, k, stride, pad in self._convs:
             if pad is not None:
                 left, right, top, bottom = pad
                 x = np.pad(x, ((0, 0), (0, 0), (top, bottom), (left, right)))
-            x = _conv_relu(
-                np.ascontiguousarray(x),
-                self.params[f"{key}.weight"],
-                self.params[f"{key}.bias"],
-                stride,
-            )
+            x = _conv_relu(np.ascontiguousarray(x), columns, bias, k, stride)
         return x.reshape(len(x), -1)

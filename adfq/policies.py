@@ -37,26 +37,58 @@ __all__ = [
     "NetworkPolicy",
     "Policy",
     "apex_epsilon",
+    "build_acting_network",
     "build_eval_network",
     "egreedy_actions",
     "greedy_actions",
+    "network_outputs",
     "network_weights",
     "rho_bounds",
     "thompson_actions",
 ]
 
 
-def build_eval_network(cfg: Any, obs_space: Any, num_actions: int) -> torch.nn.Module:
-    """The run's network in eval mode without gradients (weights are loaded afterwards)."""
+def build_eval_network(
+    cfg: Any, obs_space: Any, num_actions: int, seed: int | None = None
+) -> torch.nn.Module:
+    """The run's network in eval mode without gradients (weights are loaded afterwards),
+    initialised from ``seed`` (default: the run's "eval-net" seed)."""
     import torch
 
     from adfq.config import derive_seed
     from adfq.nets import build_network
 
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(derive_seed(cfg.seed, "eval-net"))
+        torch.manual_seed(derive_seed(cfg.seed, "eval-net") if seed is None else seed)
         net = build_network(cfg, obs_space, num_actions)
     return net.eval().requires_grad_(False)
+
+
+def build_acting_network(
+    cfg: Any, obs_space: Any, num_actions: int, network: str, seed: int | None = None
+) -> torch.nn.Module | NumpyNetwork:
+    """The network an actor or evaluator plays: ``"torch"`` (``build_eval_network``) or
+    ``"numpy"``, its twin, which needs no torch and has no weights until they are loaded."""
+    if network == "numpy":
+        return NumpyNetwork.from_config(cfg, obs_space.shape, num_actions)
+    if network == "torch":
+        return build_eval_network(cfg, obs_space, num_actions, seed)
+    raise ValueError(f"network: must be 'torch' or 'numpy' (got {network!r})")
+
+
+def network_outputs(
+    net: torch.nn.Module | NumpyNetwork, obs: np.ndarray
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """The network's outputs for observations [E, *obs] as numpy: Q [E, A] or (mu, rho)."""
+    if isinstance(net, NumpyNetwork):
+        return net(obs)
+    import torch
+
+    with torch.no_grad():
+        out = net(torch.from_numpy(obs))
+    if isinstance(out, tuple):
+        return out[0].cpu().numpy(), out[1].cpu().numpy()
+    return out.cpu().numpy()
 
 
 def network_weights(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -107,15 +139,8 @@ class NetworkPolicy:
         x = np.asarray(obs)[None]
         if x.dtype != np.uint8:  # uint8 frames stay uint8: the network scales them by 1/255
             x = x.astype(np.float32, copy=False)
-        if isinstance(self.net, NumpyNetwork):
-            out = self.net(x)
-            values = out[0] if isinstance(out, tuple) else out
-        else:
-            import torch
-
-            with torch.no_grad():
-                result = self.net(torch.from_numpy(x))
-            values = (result[0] if isinstance(result, tuple) else result).cpu().numpy()
+        out = network_outputs(self.net, x)
+        values = out[0] if isinstance(out, tuple) else out
         action = int(self.policy(values, 0)[0])
         self.last_value = float(values[0, action])
         return action

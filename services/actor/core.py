@@ -34,6 +34,7 @@ from adfq.actions import LinearSchedule, Policy, apex_epsilon, rho_bounds
 from adfq.batches import transition_columns, transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
 from adfq.numpy_nets import NumpyNetwork
+from adfq.policies import build_acting_network, network_outputs
 from envs import env_factory
 from services.actor import vector
 from services.plumbing import wire
@@ -77,8 +78,6 @@ class ActorCore:
         incarnation: int | None = None,
         network: Literal["torch", "numpy"] = "torch",
     ) -> None:
-        if network not in ("torch", "numpy"):
-            raise ValueError(f"actor.network: must be 'torch' or 'numpy' (got {network!r})")
         self.cfg = cfg
         self.network = network
         self.actor_id = actor_id
@@ -132,18 +131,10 @@ class ActorCore:
             raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
         self.num_actions = int(space.n)
         self.observation_space = self.envs.single_observation_space
-        if self.network == "numpy":
-            shape = self.observation_space.shape
-            self.net: Any = NumpyNetwork.from_config(cfg, shape, self.num_actions)
-        else:
-            import torch
-
-            from adfq.nets import build_network
-
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(derive_seed(cfg.seed, "actor-net", actor_id))
-                self.net = build_network(cfg, self.observation_space, self.num_actions)
-            self.net.eval().requires_grad_(False)
+        seed = derive_seed(cfg.seed, "actor-net", actor_id)
+        self.net = build_acting_network(
+            cfg, self.observation_space, self.num_actions, self.network, seed
+        )
         self._obs = vector.reset(
             self.envs, [derive_seed(cfg.seed, "env", actor_id, i) for i in range(self.num_envs)]
         )
@@ -207,14 +198,9 @@ class ActorCore:
 
     def _choose(self, obs: np.ndarray) -> np.ndarray:
         """[E] int64 actions of the behaviour policy for observations [E, *obs]."""
-        if self.network == "numpy":
-            if not self.net.loaded:
-                return self.policy.uniform(self.num_envs, self.num_actions)
-            return self.policy(self.net(obs), self.global_step)
-        import torch
-
-        with torch.no_grad():
-            return self.policy(self.net(torch.from_numpy(obs)), self.global_step)
+        if isinstance(self.net, NumpyNetwork) and not self.net.loaded:
+            return self.policy.uniform(self.num_envs, self.num_actions)
+        return self.policy(network_outputs(self.net, obs), self.global_step)
 
     def _rows(self, steps: list[_Step]) -> TensorDict | dict[str, np.ndarray]:
         """The transitions [N] (N = steps x envs, in step order) of some ``_act`` results: a

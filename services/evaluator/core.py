@@ -27,8 +27,7 @@ from typing import Any, Literal
 import gymnasium as gym
 
 from adfq.config import RunConfig
-from adfq.numpy_nets import NumpyNetwork
-from adfq.policies import NetworkPolicy, build_eval_network
+from adfq.policies import NetworkPolicy, build_acting_network
 from envs.protocols import (
     SELECTION_BASE_SEED,
     EvalContext,
@@ -108,13 +107,8 @@ class EvaluatorCore:
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(f"env {cfg.env.id}: needs a Discrete action space, got {space}")
         self.num_actions = int(space.n)
-        if network == "numpy":
-            shape = self.env.observation_space.shape
-            self.net: Any = NumpyNetwork.from_config(cfg, shape, self.num_actions)
-        elif network == "torch":
-            self.net = build_eval_network(cfg, self.env.observation_space, self.num_actions)
-        else:
-            raise ValueError(f"evaluator.network: must be 'torch' or 'numpy' (got {network!r})")
+        self.network = network
+        self.net = build_acting_network(cfg, self.env.observation_space, self.num_actions, network)
 
     def context(
         self,

@@ -177,7 +177,7 @@ class EvaluatorService:
         owed = (self.schedule.next_due, self.schedule.skipped)
         self.schedule.taken(step)
         data, self._weights = self._weights, None
-        numpy = self.shell.cfg.evaluator.network == "numpy"
+        numpy = self.core.network == "numpy"
         msg = self.shell.decode(data, wire.Weights, "weights", numpy_tensors=numpy)
         if msg is None:
             return True

@@ -33,6 +33,8 @@ import numpy as np
 from safetensors.numpy import load as _load_numpy
 from safetensors.numpy import save as _save_numpy
 
+from adfq.batches import rows_of
+
 if TYPE_CHECKING:
     import torch
     from tensordict import TensorDict
@@ -454,16 +456,6 @@ def _row_arrays(td: Any) -> dict[str, np.ndarray]:
     return {key: value.detach().cpu().numpy() for key, value in td.flatten_keys(".").items()}
 
 
-def _rows(arrays: dict[str, np.ndarray]) -> TensorDict:
-    """The nested TensorDict `[N]` of decoded flat columns (no copy)."""
-    import torch
-    from tensordict import TensorDict
-
-    n = next(iter(arrays.values())).shape[0]
-    flat = {key: torch.from_numpy(value) for key, value in arrays.items()}
-    return TensorDict(flat, batch_size=[n], device="cpu").unflatten_keys(".")
-
-
 # --- the codec ------------------------------------------------------------------------------------
 
 
@@ -592,7 +584,7 @@ def decode(
         _check_tensors(fields[layout.tensors])
     elif layout.rows is not None:
         _check_arrays(arrays, layout.columns, obs_shape, obs_dtype)
-        fields[layout.rows[0]] = _rows(arrays)
+        fields[layout.rows[0]] = rows_of(arrays)
     else:
         if arrays:
             _check_arrays(arrays, layout.columns, obs_shape, obs_dtype)
