@@ -69,9 +69,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--base-seed", type=int, default=3)
     args = parser.parse_args()
-    cfg = load_config(args.run_dir / "config.toml")
     name = "best.safetensors" if args.checkpoint == "best" else "learner.safetensors"
-    weights = network_weights(load_file(str(args.run_dir / "checkpoints" / name)))
+    checkpoint = args.run_dir / "checkpoints" / name
+    if not checkpoint.is_file():
+        raise SystemExit(f"ch7_search: no {args.checkpoint} checkpoint at {checkpoint}")
+    cfg = load_config(args.run_dir / "config.toml")
+    weights = network_weights(load_file(str(checkpoint)))
     table = Table(title=f"{args.run_dir} ({args.checkpoint}), {args.episodes} episodes per set")
     columns = ("set", "target", "ep.", "sighted", "reach m", "path m", "cells", "near", "coll.")
     for column in columns:
