@@ -624,6 +624,24 @@ def loss_terms(
     return total, metrics, priority
 
 
+def large_margin_loss(values: torch.Tensor, expert: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's supervised term (Hester et al. 2018, Eq 2), per row: how far the expert's action
+    is from beating every other action by ``margin``, ``max_a [Q(s,a) + l(a_E,a)] - Q(s,a_E)``
+    with ``l = margin`` for ``a != a_E`` and 0 for ``a_E``; 0 once it does.
+
+    Args:
+        values: [B, A] action values (ADFQ: the means). expert: [B] int64 expert actions.
+        margin: >= 0, in the values' units.
+
+    Returns:
+        [B] >= 0.
+    """
+    index = expert.reshape(-1, 1).long()
+    padded = values + margin
+    padded = padded.scatter(1, index, values.gather(1, index))
+    return padded.max(dim=1).values - values.gather(1, index).squeeze(1)
+
+
 def compute_loss(
     loss: LossModule, td: TensorDictBase
 ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:

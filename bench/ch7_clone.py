@@ -135,6 +135,23 @@ class FrontierSearch:
         return _action(1.0, (1.0 if best == 0 else -1.0) * np.pi / 2)
 
 
+class GuidedSearch(FrontierSearch):
+    """The planner until the agent first comes within ``REACHED_M`` of the belief mean (or sees
+    the target), then ``FrontierSearch``: the search-planner's navigation followed by a search
+    written on the observation, so that a clone can learn both (``bench/ch7_warmstart.py``)."""
+
+    def reset(self, env) -> None:
+        super().reset(env)
+        self.reached = False
+
+    def act(self, obs) -> int:
+        feats = np.asarray(obs)[MAP_SIZE:]
+        self.reached = self.reached or bool(feats[0] < REACHED_M)
+        if not (self.reached or self.found or feats[5] > 0.5):
+            return self.planner.act(obs)
+        return super().act(obs)
+
+
 def collect(
     episodes: int, teacher: SearchPlanner | SweepSearch | FrontierSearch, env_kwargs: dict
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -187,7 +204,7 @@ def fit(cfg, obs: torch.Tensor, actions: torch.Tensor, epochs: int, console: Con
 def main() -> None:
     """Collect, fit, evaluate the clone and the planner, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--teacher", choices=("planner", "sweep", "frontier"), default="planner")
+    parser.add_argument("--teacher", choices=TEACHERS, default="planner")
     parser.add_argument("--episodes", type=int, default=60, help="teacher episodes to clone")
     parser.add_argument("--budget", type=float, default=0.2, help="planner seconds per plan")
     parser.add_argument("--epochs", type=int, default=30)
@@ -209,12 +226,22 @@ def main() -> None:
     play(methods, sets, title, console, args.out, args)
 
 
-def _teacher(args) -> SearchPlanner | SweepSearch | FrontierSearch:
-    if args.teacher == "sweep":
-        return SweepSearch(args.budget)
-    if args.teacher == "frontier":
-        return FrontierSearch(args.budget)
-    return SearchPlanner(time_budget=args.budget)
+TEACHERS = ("planner", "sweep", "frontier", "guided")
+
+
+def make_teacher(name: str, budget: float):
+    """The teacher called ``name`` (one of ``TEACHERS``), planning ``budget`` seconds a step."""
+    if name == "sweep":
+        return SweepSearch(budget)
+    if name == "frontier":
+        return FrontierSearch(budget)
+    if name == "guided":
+        return GuidedSearch(budget)
+    return SearchPlanner(time_budget=budget)
+
+
+def _teacher(args):
+    return make_teacher(args.teacher, args.budget)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,8 @@ class LearnerCore:
         self.loss.use_prioritized_weights = cfg.replay.prioritized
         if cfg.learner.compile:
             self.loss.compile_terms()
+        self.auxiliary_loss: Callable[[], torch.Tensor] | None = None
+        """Added to every update's loss when set (a warm start's supervised term)."""
         self.step = 0
         self.version = 0
 
@@ -109,6 +112,10 @@ class LearnerCore:
         if td.device != self.device and not (td.device is None and self.device.type == "cpu"):
             td = td.to(self.device)  # replay batches are CPU tensors
         total, terms, priorities = loss_terms(self.loss, td)
+        if self.auxiliary_loss is not None:
+            auxiliary = self.auxiliary_loss()
+            total = total + auxiliary
+            terms["loss_auxiliary"] = auxiliary.detach()
         for p in self.params:
             p.grad = None
         total.backward()

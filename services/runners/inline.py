@@ -110,6 +110,7 @@ def train(
     env_factory: Callable[[], gym.Env] | None = None,
     prefill: TensorDict | None = None,
     tensorboard_dir: Path | None = None,
+    before_training: Callable[[LearnerCore], None] | None = None,
 ) -> History:
     """Train one run in this process.
 
@@ -125,6 +126,8 @@ def train(
         tensorboard_dir: write TensorBoard event files here (the run folder's
             ``tensorboard/``): the learner's, replay's and actor's stats every 100 updates
             and at the end, and every evaluation (``services.runners.inline_board``).
+        before_training: called with the learner before the first env step (a warm start
+            such as ``bench/ch7_warmstart.py``'s pretraining on demonstrations).
 
     Returns:
         The run's History.
@@ -136,6 +139,8 @@ def train(
     evaluator = EvaluatorCore(cfg, factory)
     if prefill is not None:
         replay.add(prefill)
+    if before_training is not None:
+        before_training(learner)
     actor.set_weights(learner.state_dict(), learner.version)
     publish = _WeightsLink(actor, learner)
     history = History()

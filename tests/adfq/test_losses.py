@@ -17,6 +17,7 @@ from adfq.losses import (
     ADFQLoss,
     build_loss,
     compute_loss,
+    large_margin_loss,
     make_target_updater,
     transition_tensordict,
 )
@@ -310,3 +311,18 @@ def test_a_diverged_sigma_head_is_clipped_to_the_variance_bounds(rho_bias):
         assert sigma > 5.0
     with pytest.raises(ValueError, match="var_ceiling"):
         _setup(extra=["algo.var_floor=1e-2", "algo.var_ceiling=1e-3"])
+
+
+def test_large_margin_loss_is_zero_only_once_the_expert_action_leads_by_the_margin():
+    values = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 2.0, 1.0], [3.0, 3.0, 3.0]])
+    expert = torch.tensor([0, 0, 0, 2])
+    loss = large_margin_loss(values, expert, margin=0.8)
+    # Row 0 leads by 1 > 0.8; row 1 by 0.5 (0.3 short); row 2 trails the best by 2; row 3 ties.
+    assert torch.allclose(loss, torch.tensor([0.0, 0.3, 2.8, 0.8]))
+    assert torch.equal(large_margin_loss(values, expert, margin=0.0), torch.tensor([0, 0, 2, 0.0]))
+
+
+def test_large_margin_loss_raises_the_expert_action_and_lowers_the_best_other():
+    values = torch.tensor([[0.0, 1.0, 0.5, -1.0]], requires_grad=True)
+    large_margin_loss(values, torch.tensor([2]), margin=0.8).sum().backward()
+    assert values.grad.tolist() == [[0.0, 1.0, -1.0, 0.0]]

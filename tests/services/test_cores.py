@@ -297,6 +297,28 @@ def test_a_non_finite_loss_names_the_update_and_the_keys_and_is_not_applied(kind
         assert torch.equal(value, before[key]), key
 
 
+def test_an_auxiliary_loss_joins_the_update_and_is_reported():
+    cfg = _cfg()
+    actor = ActorCore(cfg, 0, incarnation=0)
+    plain = LearnerCore(cfg, actor.observation_space, actor.num_actions)
+    extra = LearnerCore(cfg, actor.observation_space, actor.num_actions)
+    replay = ReplayCore(cfg.replay, seed=0)
+    for _ in range(40):
+        replay.add(actor.step_envs())
+    batch = replay.sample(16)[0]
+    probe = torch.zeros(1, *actor.observation_space.shape)
+    extra.auxiliary_loss = lambda: (extra.net(probe)[0] - 1.0).pow(2).sum()
+    m_plain, p_plain = plain.update(batch.clone())
+    m_extra, p_extra = extra.update(batch.clone())
+    assert "loss_auxiliary" not in m_plain and m_extra["loss_auxiliary"] > 0
+    assert m_plain["loss"] == m_extra["loss"] and torch.equal(p_plain, p_extra)
+    moved = [
+        not torch.equal(a, b)
+        for a, b in zip(plain.state_dict().values(), extra.state_dict().values(), strict=True)
+    ]
+    assert any(moved)
+
+
 # ---- evaluator -------------------------------------------------------------------------------
 
 
