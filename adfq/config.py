@@ -334,6 +334,34 @@ class EvaluatorConfig(_Model):
     )
 
 
+
+class WarmStartConfig(_Model):
+    """A DQfD-style warm start (Hester et al. 2018): before the first env step the learner
+    trains on a teacher's episodes, its own loss plus a large-margin loss on the teacher's
+    action. A deviation from the thesis, which learns from scratch (docs/reproducing.md)."""
+
+    teacher: Literal["none", "planner", "frontier", "guided"] = Field(
+        default="none",
+        description="envs.tracking.teachers name (chapter-7 envs); none: no warm start",
+    )
+    episodes: int = Field(
+        default=300, ge=1, le=100_000, description="teacher episodes (training distribution)"
+    )
+    updates: int = Field(default=5000, ge=0, description="pretraining updates on them")
+    margin: float = Field(
+        default=0.8, ge=0.0, description="how far the teacher's action must lead (value units)"
+    )
+    weight: float = Field(default=1.0, ge=0.0, description="large-margin loss weight")
+    keep_weight: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="large-margin loss weight in every later update too (DQfD); 0: off",
+    )
+    keep_batch: int = Field(
+        default=16, ge=1, le=65_536, description="demonstrations per update for keep_weight"
+    )
+
+
 class TlsConfig(_Model):
     """TLS on every Zenoh link (`tls/host:port` endpoints); files made by `adfq-train certs make`.
 
@@ -412,6 +440,10 @@ class LaunchConfig(_Model):
     )
 
 
+_PLANNER_ENVS = ("adfq/TargetTracking-v1", "adfq/ATTN-v0")
+"""The envs the search planner (a warm-start teacher) plans on: chapter 7's."""
+
+
 class RunConfig(_Model):
     """One training run: everything a service, the inline trainer or reproduce needs."""
 
@@ -435,6 +467,21 @@ class RunConfig(_Model):
     evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig, description="evaluator")
     transport: TransportConfig = Field(default_factory=TransportConfig, description="transport")
     launch: LaunchConfig = Field(default_factory=LaunchConfig, description="supervision")
+    warm_start: WarmStartConfig = Field(
+        default_factory=WarmStartConfig, description="pretraining on a teacher's episodes"
+    )
+
+    @model_validator(mode="after")
+    def _teacher_fits_the_env(self) -> RunConfig:
+        teacher = self.warm_start.teacher
+        if teacher == "none":
+            return self
+        wanted = ("adfq/ATTN-v0",) if teacher != "planner" else _PLANNER_ENVS
+        if self.env.id not in wanted:
+            raise ValueError(
+                f"warm_start.teacher: {teacher!r} plays {' or '.join(wanted)}, not {self.env.id}"
+            )
+        return self
 
     def replay_schedule(self) -> ReplayConfig:
         """The replay section with the learner's schedule filled in where it is None.

@@ -35,9 +35,8 @@ from adfq.nets import build_network
 from adfq.policies import NetworkPolicy
 from envs import env_factory
 from envs.tracking.planner import SearchPlanner
+from envs.tracking.teachers import REACHED_M, FrontierSearch, make_teacher
 
-REACHED_M = 4.0
-"""A waypoint (or the belief mean) within this distance counts as reached."""
 RINGS_M = ((8.0, 8), (16.0, 12))
 """(radius, number of waypoints) of the sweep's rings around the initial belief mean."""
 PLANNER_DISTANCE_WEIGHT = SearchPlanner.distance_weight
@@ -81,75 +80,6 @@ class SweepSearch:
                     # the distance to the waypoint must outweigh that predicted information.
                     self.planner.goal, self.planner.distance_weight = nearest, SWEEP_WEIGHT
         return self.planner.act(obs)
-
-
-MAP_SIZE = 5 * 25 * 25
-NEAR_AHEAD = (slice(0, 8), slice(9, 16))
-"""Rows and columns of the occupancy patch (ch 0) within about 3 m ahead and 1.2 m aside."""
-MAX_REACH_M = 22.0
-"""Beyond this distance from the belief the frontier search heads back toward it."""
-
-
-def _action(v: float, w: float) -> int:
-    """The index of the (v, omega) motion primitive."""
-    from envs.tracking.agent import ACTIONS
-
-    return int(np.argmin(np.abs(ACTIONS[:, 0] - v) + np.abs(ACTIONS[:, 1] - w)))
-
-
-class FrontierSearch:
-    """A search written on the ATTN observation alone: until the target is first seen, go
-    where the visit patches show the most cells never looked at (ch 1-4: left, right, ahead,
-    behind; a free cell never scanned reads -1), turning away from an obstacle close ahead
-    (ch 0) and back toward the belief beyond ``MAX_REACH_M``; after that, the planner."""
-
-    def __init__(self, budget: float) -> None:
-        self.planner = SearchPlanner(time_budget=budget)
-
-    def reset(self, env) -> None:
-        self.planner.reset(env)
-        self.found = False
-
-    def act(self, obs) -> int:
-        obs = np.asarray(obs)
-        maps, feats = obs[:MAP_SIZE].reshape(5, 25, 25), obs[MAP_SIZE:]
-        distance, bearing, observed = feats[0], feats[1], feats[5] > 0.5
-        self.found = self.found or bool(observed)
-        if self.found:
-            return self.planner.act(obs)
-        turn = 1.0 if maps[1].sum() <= maps[2].sum() else -1.0  # toward the less visited side
-        if maps[0][NEAR_AHEAD].max() > 0.5:
-            return _action(0.0, turn * np.pi / 2)
-        if distance > MAX_REACH_M:
-            return (
-                _action(1.0, np.sign(bearing) * np.pi / 2)
-                if abs(bearing) > 0.5
-                else _action(3.0, 0.0)
-            )
-        unseen = [(maps[c] < -0.99).sum() for c in (1, 2, 3, 4)]
-        best = int(np.argmax(unseen))
-        if best == 2:
-            return _action(3.0, 0.0)
-        if best == 3:
-            return _action(0.0, turn * np.pi / 2)
-        return _action(1.0, (1.0 if best == 0 else -1.0) * np.pi / 2)
-
-
-class GuidedSearch(FrontierSearch):
-    """The planner until the agent first comes within ``REACHED_M`` of the belief mean (or sees
-    the target), then ``FrontierSearch``: the search-planner's navigation followed by a search
-    written on the observation, so that a clone can learn both (``bench/ch7_warmstart.py``)."""
-
-    def reset(self, env) -> None:
-        super().reset(env)
-        self.reached = False
-
-    def act(self, obs) -> int:
-        feats = np.asarray(obs)[MAP_SIZE:]
-        self.reached = self.reached or bool(feats[0] < REACHED_M)
-        if not (self.reached or self.found or feats[5] > 0.5):
-            return self.planner.act(obs)
-        return super().act(obs)
 
 
 def collect(
@@ -227,21 +157,16 @@ def main() -> None:
 
 
 TEACHERS = ("planner", "sweep", "frontier", "guided")
+"""``envs.tracking.teachers.TEACHERS`` and this probe's ring search."""
 
 
-def make_teacher(name: str, budget: float):
+def bench_teacher(name: str, budget: float):
     """The teacher called ``name`` (one of ``TEACHERS``), planning ``budget`` seconds a step."""
-    if name == "sweep":
-        return SweepSearch(budget)
-    if name == "frontier":
-        return FrontierSearch(budget)
-    if name == "guided":
-        return GuidedSearch(budget)
-    return SearchPlanner(time_budget=budget)
+    return SweepSearch(budget) if name == "sweep" else make_teacher(name, budget)
 
 
 def _teacher(args):
-    return make_teacher(args.teacher, args.budget)
+    return bench_teacher(args.teacher, args.budget)
 
 
 if __name__ == "__main__":

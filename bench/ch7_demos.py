@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from _ch7_play import ch7_sets, play
-from ch7_clone import make_teacher
+from ch7_clone import bench_teacher
 from rich.console import Console
 from tensordict import TensorDict
 
@@ -46,7 +46,7 @@ def plan_episodes(
     """The transitions [N] of ``episodes`` training-distribution episodes played by
     ``teacher`` (``bench/ch7_clone.py``'s ``TEACHERS``; the search planner by default)."""
     env = env_factory("adfq/ATTN-v0", env_kwargs)()
-    planner = make_teacher(teacher, budget)
+    planner = bench_teacher(teacher, budget)
     columns: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "next", "term", "trunc")}
     for episode in range(episodes):
         obs, _ = env.reset(seed=DEMO_SEED + episode)

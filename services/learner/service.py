@@ -35,6 +35,7 @@ from tensordict import TensorDict
 
 from envs import env_spaces
 from services.learner.core import LearnerCore
+from services.learner.warm_start import warm_start
 from services.plumbing import usage, wire
 from services.plumbing.atomic import load_latest, previous_path
 from services.plumbing.runtime import Endpoints, ServiceShell, run_service
@@ -225,11 +226,14 @@ class LearnerService:
         obs_space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
         self.core = LearnerCore(cfg, obs_space, num_actions)
         self.checkpoint_file = shell.folder.checkpoint
-        if self.checkpoint_file.exists() or previous_path(self.checkpoint_file).exists():
+        resumed = self.checkpoint_file.exists() or previous_path(self.checkpoint_file).exists()
+        if resumed:
             _, used = load_latest(self.checkpoint_file, self.core.restore, shell.log)
             shell.log.info(
                 "resumed at step %d, version %d from %s", self.core.step, self.core.version, used
             )
+        # Before the first weights go out: the actors wait on the replay's rate limiter.
+        warm_start(self.core, fresh=not resumed, stop=shell.stop, logger=shell.log)
         self.high_water_file = shell.folder.high_water
         published = reserved_versions(self.high_water_file)
         if published > self.core.version:

@@ -32,6 +32,7 @@ from adfq.config import RunConfig, derive_seed
 from services.actor.core import ActorCore, make_env_factory
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.learner.core import LearnerCore
+from services.learner.warm_start import warm_start
 from services.replay.core import ReplayCore
 from services.runners.inline_board import InlineBoard
 
@@ -126,8 +127,8 @@ def train(
         tensorboard_dir: write TensorBoard event files here (the run folder's
             ``tensorboard/``): the learner's, replay's and actor's stats every 100 updates
             and at the end, and every evaluation (``services.runners.inline_board``).
-        before_training: called with the learner before the first env step (a warm start
-            such as ``bench/ch7_warmstart.py``'s pretraining on demonstrations).
+        before_training: called with the learner before the first env step, after the
+            configured warm start (``bench/ch7_warmstart.py`` evaluates the pretrained model).
 
     Returns:
         The run's History.
@@ -139,6 +140,7 @@ def train(
     evaluator = EvaluatorCore(cfg, factory)
     if prefill is not None:
         replay.add(prefill)
+    warm_start(learner)
     if before_training is not None:
         before_training(learner)
     actor.set_weights(learner.state_dict(), learner.version)
