@@ -108,7 +108,14 @@ def pretrain(
                 "q_mean": terms["q_mean"].item(),
             }
             records.append(record)
-            logger.info("warm start: %s", ", ".join(f"{k} {v:.3g}" for k, v in record.items()))
+            logger.info(
+                "warm start: update %d/%d, loss %.3g, margin loss %.3g, q_mean %.3g",
+                step + 1,
+                ws.updates,
+                record["loss"],
+                record["margin_loss"],
+                record["q_mean"],
+            )
     return records
 
 

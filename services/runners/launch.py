@@ -509,6 +509,14 @@ def launch(
             spawner.close()
             print(f"launch: {err}", file=sys.stderr)
             return 2
+        if cfg.warm_start.teacher != "none" and not resume:
+            print(
+                f"[launch] learner: warm start first ({cfg.warm_start.episodes} "
+                f"{cfg.warm_start.teacher} episodes, {cfg.warm_start.updates} updates; "
+                "a few minutes, see its log); actors wait for its weights",
+                file=sys.stderr,
+                flush=True,
+            )
         if dashboard_port is not None:
             from services.watchers.dashboard.server import start_for_launch
 

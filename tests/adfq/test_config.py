@@ -149,3 +149,14 @@ def test_presets_are_files_with_their_provenance():
         assert tomllib.loads(text) == PRESETS[name]
     with pytest.raises(ValueError, match="unknown preset"):
         preset_text("nope")
+
+
+def test_a_warm_start_teacher_must_play_the_runs_env():
+    assert load_config(None, ["warm_start.teacher=guided"], base="attn").warm_start.episodes == 300
+    with pytest.raises(ValidationError) as info:
+        load_config(None, ["warm_start.teacher=guided"], base="cartpole")
+    assert "warm_start.teacher: 'guided' plays adfq/ATTN-v0, not" in format_validation_error(
+        info.value
+    )
+    with pytest.raises(ValidationError, match="warm_start.teacher"):
+        load_config(None, ["warm_start.teacher=sweep"], base="attn")
