@@ -334,7 +334,6 @@ class EvaluatorConfig(_Model):
     )
 
 
-
 class WarmStartConfig(_Model):
     """A DQfD-style warm start (Hester et al. 2018): before the first env step the learner
     trains on a teacher's episodes, its own loss plus a large-margin loss on the teacher's

@@ -232,8 +232,13 @@ class LearnerService:
             shell.log.info(
                 "resumed at step %d, version %d from %s", self.core.step, self.core.version, used
             )
-        # Before the first weights go out: the actors wait on the replay's rate limiter.
+        # Before the first weights go out: the actors wait for them.
         warm_start(self.core, fresh=not resumed, stop=shell.stop, logger=shell.log)
+        # A warm start cut short by a stop leaves nothing to resume from: the next start
+        # redoes it instead of continuing from half-pretrained weights.
+        self._no_checkpoint = (
+            not resumed and cfg.warm_start.teacher != "none" and shell.stop.is_set()
+        )
         self.high_water_file = shell.folder.high_water
         published = reserved_versions(self.high_water_file)
         if published > self.core.version:
@@ -322,7 +327,7 @@ class LearnerService:
         return first or timed or since >= lc.checkpoint_every_updates
 
     def checkpoint(self) -> None:
-        if not self.shell.may_write():
+        if self._no_checkpoint or not self.shell.may_write():
             return
         self.core.checkpoint(self.checkpoint_file)
         self._last_checkpoint = time.monotonic()

@@ -3,12 +3,17 @@ teacher's actions, is reproducible, and keeps the margin in later updates when a
 
 from __future__ import annotations
 
+import threading
+
 import torch
 
 from adfq.config import load_config
 from envs import env_spaces
 from services.learner.core import LearnerCore
+from services.learner.service import LearnerService
 from services.learner.warm_start import margin_loss, teacher_episodes, warm_start
+from services.plumbing.runtime import Endpoints, ServiceShell
+from services.plumbing.transport import local_endpoint
 
 
 def _learner(*extra: str) -> LearnerCore:
@@ -55,3 +60,23 @@ def test_keep_weight_adds_the_margin_to_every_later_update_even_when_resumed():
     metrics, _ = learner.update(batch)
     assert metrics["loss_auxiliary"] > 0
     assert warm_start(_learner("warm_start.teacher=none")) is None
+
+
+def test_a_stop_during_the_warm_start_leaves_no_checkpoint_to_resume_from(tmp_path):
+    cfg = load_config(
+        None,
+        ["warm_start.teacher=guided", "warm_start.episodes=2", "warm_start.updates=1000000"],
+        base="attn",
+    )
+    shell = ServiceShell("learner", "0", cfg, tmp_path, Endpoints(listen=[local_endpoint()]))
+    timer = threading.Timer(3.0, shell.stop.set)
+    timer.start()
+    try:
+        service = LearnerService(shell)  # returns once the stop cuts the pretraining short
+        service.run()
+    finally:
+        timer.cancel()
+        shell.stop.set()
+        shell.close()
+    assert service.core.step == 0
+    assert not shell.folder.checkpoint.exists()
