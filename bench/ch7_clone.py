@@ -14,9 +14,10 @@ it has reached the initial belief mean without a sight of the target, it heads i
 waypoints on rings of 8 and 16 m around that point, the nearest unreached first, until the target
 is first seen. The planner alone follows the belief and finds 0 % of discovery targets; if the
 sweep finds them and its clone does too, the visit map carries what a wider search needs.
+``--teacher frontier`` and ``guided`` clone the searches of ``envs.tracking.teachers``.
 
-Run: ``deploy/venv-run python bench/ch7_clone.py [--teacher planner|sweep] [--episodes 60]
-[--budget 0.2] [--epochs 30] [--eval-episodes 10] [--base-seed 3] [--set ...]``.
+Run: ``deploy/venv-run python bench/ch7_clone.py [--teacher planner|sweep|frontier|guided]
+[--episodes 60] [--budget 0.2] [--epochs 30] [--eval-episodes 10] [--base-seed 3] [--set ...]``.
 """
 
 from __future__ import annotations

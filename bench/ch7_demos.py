@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from _ch7_play import ch7_sets, play
-from ch7_clone import bench_teacher
 from rich.console import Console
 from tensordict import TensorDict
 
@@ -34,19 +33,17 @@ from adfq.batches import transition_rows
 from adfq.config import load_config
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs import env_factory
+from envs.tracking.planner import SearchPlanner
 from services.runners.inline import train
 
 DEMO_SEED = 70_000
 """Reset seeds of the demonstration episodes: DEMO_SEED + i, apart from the actors' seeds."""
 
 
-def plan_episodes(
-    episodes: int, budget: float, env_kwargs: dict, teacher: str = "planner"
-) -> TensorDict:
-    """The transitions [N] of ``episodes`` training-distribution episodes played by
-    ``teacher`` (``bench/ch7_clone.py``'s ``TEACHERS``; the search planner by default)."""
+def plan_episodes(episodes: int, budget: float, env_kwargs: dict) -> TensorDict:
+    """The planner's transitions [N] of ``episodes`` training-distribution episodes."""
     env = env_factory("adfq/ATTN-v0", env_kwargs)()
-    planner = bench_teacher(teacher, budget)
+    planner = SearchPlanner(time_budget=budget)
     columns: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "next", "term", "trunc")}
     for episode in range(episodes):
         obs, _ = env.reset(seed=DEMO_SEED + episode)
@@ -72,16 +69,13 @@ def plan_episodes(
     )
 
 
-def demonstrations(
-    episodes: int, budget: float, env_kwargs: dict, cache: Path, teacher: str = "planner"
-) -> TensorDict:
+def demonstrations(episodes: int, budget: float, env_kwargs: dict, cache: Path) -> TensorDict:
     """``plan_episodes``, read from ``cache`` when it was planned before with these settings."""
-    suffix = "" if teacher == "planner" else f"-{teacher}"
-    path = cache / f"demos-{episodes}-{budget}{suffix}.pt"
+    path = cache / f"demos-{episodes}-{budget}.pt"
     if path.exists():
         columns = torch.load(path)
         return TensorDict.from_dict(columns, batch_size=[len(columns["action"])])
-    data = plan_episodes(episodes, budget, env_kwargs, teacher)
+    data = plan_episodes(episodes, budget, env_kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(data.to_dict(), path)
     return data
