@@ -37,6 +37,8 @@ from adfq.policies import NetworkPolicy
 from envs import env_factory
 from envs.tracking.planner import SearchPlanner
 from envs.tracking.teachers import REACHED_M, FrontierSearch, make_teacher
+from envs.tracking.teachers import TEACHERS as PACKAGE_TEACHERS
+from services.learner.warm_start import play_teacher
 
 RINGS_M = ((8.0, 8), (16.0, 12))
 """(radius, number of waypoints) of the sweep's rings around the initial belief mean."""
@@ -88,20 +90,9 @@ def collect(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(observations [N, D], teacher actions [N]) of ``episodes`` training-distribution episodes."""
     env = env_factory("adfq/ATTN-v0", env_kwargs)()
-    planner = teacher
-    obs_list, actions = [], []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=50_000 + episode)
-        planner.reset(env)
-        done = False
-        while not done:
-            action = planner.act(obs)
-            obs_list.append(np.asarray(obs, dtype=np.float32))
-            actions.append(action)
-            obs, _, terminated, truncated, _ = env.step(action)
-            done = terminated or truncated
+    rows = play_teacher(env, teacher, range(50_000, 50_000 + episodes))
     env.close()
-    return torch.as_tensor(np.stack(obs_list)), torch.as_tensor(np.array(actions))
+    return rows["observation"], rows["action"]
 
 
 def fit(cfg, obs: torch.Tensor, actions: torch.Tensor, epochs: int, console: Console):
@@ -157,7 +148,7 @@ def main() -> None:
     play(methods, sets, title, console, args.out, args)
 
 
-TEACHERS = ("planner", "sweep", "frontier", "guided")
+TEACHERS = (*PACKAGE_TEACHERS, "sweep")
 """``envs.tracking.teachers.TEACHERS`` and this probe's ring search."""
 
 

@@ -23,17 +23,16 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from _ch7_play import ch7_sets, play
 from rich.console import Console
 from tensordict import TensorDict
 
-from adfq.batches import transition_rows
 from adfq.config import load_config
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs import env_factory
 from envs.tracking.planner import SearchPlanner
+from services.learner.warm_start import play_teacher
 from services.runners.inline import train
 
 DEMO_SEED = 70_000
@@ -43,30 +42,10 @@ DEMO_SEED = 70_000
 def plan_episodes(episodes: int, budget: float, env_kwargs: dict) -> TensorDict:
     """The planner's transitions [N] of ``episodes`` training-distribution episodes."""
     env = env_factory("adfq/ATTN-v0", env_kwargs)()
-    planner = SearchPlanner(time_budget=budget)
-    columns: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "next", "term", "trunc")}
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=DEMO_SEED + episode)
-        planner.reset(env)
-        done = False
-        while not done:
-            action = planner.act(obs)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            for key, value in zip(
-                columns, (obs, action, reward, next_obs, terminated, truncated), strict=True
-            ):
-                columns[key].append(value)
-            obs, done = next_obs, terminated or truncated
+    seeds = range(DEMO_SEED, DEMO_SEED + episodes)
+    data = play_teacher(env, SearchPlanner(time_budget=budget), seeds)
     env.close()
-    return transition_rows(
-        torch.as_tensor(np.stack(columns["obs"]), dtype=torch.float32),
-        torch.tensor(columns["act"], dtype=torch.int64),
-        torch.tensor(columns["rew"], dtype=torch.float32),
-        torch.as_tensor(np.stack(columns["next"]), dtype=torch.float32),
-        torch.tensor(columns["term"]),
-        torch.tensor(columns["trunc"]),
-        -1,
-    )
+    return data
 
 
 def demonstrations(episodes: int, budget: float, env_kwargs: dict, cache: Path) -> TensorDict:

@@ -96,8 +96,12 @@ class GuidedSearch(FrontierSearch):
         return super().act(obs)
 
 
-TEACHERS = {"planner": SearchPlanner, "frontier": FrontierSearch, "guided": GuidedSearch}
-"""The teachers by name; each is built with ``budget`` (the planner's ``time_budget``)."""
+TEACHERS = {
+    "planner": lambda budget: SearchPlanner(time_budget=budget),
+    "frontier": FrontierSearch,
+    "guided": GuidedSearch,
+}
+"""The teachers by name, each a constructor of ``budget`` (the planner's ``time_budget``)."""
 
 
 def make_teacher(name: str, budget: float | None = None) -> Any:
@@ -108,6 +112,4 @@ def make_teacher(name: str, budget: float | None = None) -> Any:
     """
     if name not in TEACHERS:
         raise ValueError(f"teacher: unknown {name!r} (choose from {sorted(TEACHERS)})")
-    if name == "planner":
-        return SearchPlanner(time_budget=budget)
     return TEACHERS[name](budget)

@@ -2,10 +2,10 @@
 
 Before the first env step the learner plays ``warm_start.episodes`` training-distribution
 episodes with a scripted teacher (``envs.tracking.teachers``), then takes
-``warm_start.updates`` updates on them alone: its own loss plus ``weight`` times DQfD's
-large-margin loss on the teacher's action (``adfq.losses.large_margin_loss``), through its own
-optimiser and target copies. With ``keep_weight`` > 0 every later update adds that loss on
-``keep_batch`` demonstrations too, as DQfD does. The inline trainer and the learner service
+``warm_start.updates`` of its own updates on them alone, each with ``weight`` times DQfD's
+large-margin loss on the teacher's action (``adfq.losses.large_margin_loss``) added. With
+``keep_weight`` > 0 every later update adds that loss on ``keep_batch`` demonstrations too, as
+DQfD does. The inline trainer and the learner service
 both call :func:`warm_start`. The teacher plans without a time budget and every draw is
 seeded, so a warm start is reproducible. Why and what it measured: docs/reproducing.md.
 """
@@ -15,6 +15,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +24,7 @@ from tensordict import TensorDict
 
 from adfq.batches import transition_rows
 from adfq.config import RunConfig, derive_seed
-from adfq.losses import large_margin_loss, loss_terms, packed_beliefs
+from adfq.losses import large_margin_loss, packed_beliefs
 from envs import env_factory
 from envs.tracking.teachers import make_teacher
 from services.learner.core import LearnerCore
@@ -33,45 +35,55 @@ _LOG_EVERY = 1000
 """Pretraining updates between progress lines."""
 
 
-def teacher_episodes(cfg: RunConfig, stop: threading.Event | None = None) -> TensorDict:
-    """The transitions [N] of ``cfg.warm_start.episodes`` episodes of ``cfg.env`` played by
-    ``cfg.warm_start.teacher``, on reset seeds derived from the run's seed (``warm-start``);
-    fewer when ``stop`` is set."""
-    ws = cfg.warm_start
-    env = env_factory(cfg.env.id, cfg.env.kwargs)()
-    teacher = make_teacher(ws.teacher)
+def play_teacher(
+    env: Any, teacher: Any, seeds: Iterable[int], stop: threading.Event | None = None
+) -> TensorDict:
+    """The transitions [N] of one episode of ``env`` per reset seed, played by ``teacher``
+    (``reset(env)``, ``act(obs)``); fewer episodes when ``stop`` is set (at least one)."""
     columns: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "next", "term", "trunc")}
-    try:
-        for episode in range(ws.episodes):
-            if stop is not None and stop.is_set() and columns["act"]:
-                break
-            obs, _ = env.reset(seed=derive_seed(cfg.seed, "warm-start", episode))
-            teacher.reset(env)
-            done = False
-            while not done:
-                action = teacher.act(obs)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
-                step = (obs, action, reward, next_obs, terminated, truncated)
-                for key, value in zip(columns, step, strict=True):
-                    columns[key].append(value)
-                obs, done = next_obs, terminated or truncated
-    finally:
-        env.close()
+    for seed in seeds:
+        if stop is not None and stop.is_set() and columns["act"]:
+            break
+        obs, _ = env.reset(seed=seed)
+        teacher.reset(env)
+        done = False
+        while not done:
+            action = teacher.act(obs)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            step = (obs, action, reward, next_obs, terminated, truncated)
+            for key, value in zip(columns, step, strict=True):
+                columns[key].append(value)
+            obs, done = next_obs, terminated or truncated
     return transition_rows(
-        np.stack(columns["obs"]).astype(np.float32),
+        np.stack(columns["obs"], dtype=np.float32),
         np.asarray(columns["act"], dtype=np.int64),
         np.asarray(columns["rew"], dtype=np.float32),
-        np.stack(columns["next"]).astype(np.float32),
+        np.stack(columns["next"], dtype=np.float32),
         np.asarray(columns["term"], dtype=bool),
         np.asarray(columns["trunc"], dtype=bool),
-        np.full(len(columns["act"]), -1, dtype=np.int64),
+        -1,
     )
 
 
-def margin_loss(learner: LearnerCore, demos: TensorDict, rows: torch.Tensor) -> torch.Tensor:
-    """The mean large-margin loss of the learner's online network on ``demos[rows]``."""
-    values = packed_beliefs(learner.net, demos["observation"][rows])[:, : learner.num_actions]
-    return large_margin_loss(values, demos["action"][rows], learner.cfg.warm_start.margin).mean()
+def teacher_episodes(cfg: RunConfig, stop: threading.Event | None = None) -> TensorDict:
+    """``play_teacher`` of ``cfg.warm_start.episodes`` episodes of ``cfg.env`` by
+    ``cfg.warm_start.teacher``, on reset seeds derived from the run's seed (``warm-start``)."""
+    ws = cfg.warm_start
+    env = env_factory(cfg.env.id, cfg.env.kwargs)()
+    seeds = (derive_seed(cfg.seed, "warm-start", episode) for episode in range(ws.episodes))
+    try:
+        return play_teacher(env, make_teacher(ws.teacher), seeds, stop)
+    finally:
+        env.close()
+
+
+def margin_loss(
+    learner: LearnerCore, observation: torch.Tensor, action: torch.Tensor
+) -> torch.Tensor:
+    """The mean large-margin loss of the learner's online network on the teacher's ``action``
+    [B] in ``observation`` [B, *obs]."""
+    values = packed_beliefs(learner.net, observation)[:, : learner.num_actions]
+    return large_margin_loss(values, action, learner.cfg.warm_start.margin).mean()
 
 
 def pretrain(
@@ -79,44 +91,36 @@ def pretrain(
     demos: TensorDict,
     stop: threading.Event | None = None,
     logger: logging.Logger = log,
-) -> list[dict[str, float]]:
-    """``warm_start.updates`` updates on uniform batches of ``demos``: the learner's loss plus
-    ``weight`` x the large-margin loss, clipped like its updates; stops early when ``stop`` is
-    set. Returns a progress record every ``_LOG_EVERY`` updates (and the last)."""
+) -> None:
+    """``warm_start.updates`` of the learner's own updates on uniform batches of ``demos``,
+    each with ``weight`` x the large-margin loss on that batch as its auxiliary loss; stops
+    early when ``stop`` is set. They are not the run's updates: its step and version stay."""
     cfg = learner.cfg
     ws = cfg.warm_start
     generator = torch.Generator().manual_seed(derive_seed(cfg.seed, "warm-start-batches"))
-    records: list[dict[str, float]] = []
-    for step in range(ws.updates):
-        if stop is not None and stop.is_set():
-            break
-        rows = torch.randint(len(demos), (cfg.learner.batch_size,), generator=generator)
-        batch = demos[rows]
-        total, terms, _ = loss_terms(learner.loss, batch)
-        supervised = margin_loss(learner, batch, torch.arange(len(batch)))
-        learner.optimizer.zero_grad(set_to_none=True)
-        (total + ws.weight * supervised).backward()
-        if cfg.learner.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(learner.params, cfg.learner.grad_clip)
-        learner.optimizer.step()
-        learner.target_updater.step()
-        if (step + 1) % _LOG_EVERY == 0 or step == ws.updates - 1:
-            record = {
-                "update": step + 1,
-                "loss": terms["loss"].item(),
-                "margin_loss": supervised.item(),
-                "q_mean": terms["q_mean"].item(),
-            }
-            records.append(record)
-            logger.info(
-                "warm start: update %d/%d, loss %.3g, margin loss %.3g, q_mean %.3g",
-                step + 1,
-                ws.updates,
-                record["loss"],
-                record["margin_loss"],
-                record["q_mean"],
+    step, version = learner.step, learner.version
+    try:
+        for update in range(1, ws.updates + 1):
+            if stop is not None and stop.is_set():
+                break
+            rows = torch.randint(len(demos), (cfg.learner.batch_size,), generator=generator)
+            batch = demos[rows]
+            learner.auxiliary_loss = lambda batch=batch: (
+                ws.weight * margin_loss(learner, batch["observation"], batch["action"])
             )
-    return records
+            metrics, _ = learner.update(batch)
+            if update % _LOG_EVERY == 0 or update == ws.updates:
+                logger.info(
+                    "warm start: update %d/%d, loss %.3g, margin term %.3g, q_mean %.3g",
+                    update,
+                    ws.updates,
+                    metrics["loss"],
+                    metrics["loss_auxiliary"],
+                    metrics["q_mean"],
+                )
+    finally:
+        learner.auxiliary_loss = None
+        learner.step, learner.version = step, version
 
 
 def keep_margin(learner: LearnerCore, demos: TensorDict) -> None:
@@ -124,10 +128,11 @@ def keep_margin(learner: LearnerCore, demos: TensorDict) -> None:
     ``keep_batch`` demonstrations drawn afresh for each update."""
     ws = learner.cfg.warm_start
     generator = torch.Generator().manual_seed(derive_seed(learner.cfg.seed, "warm-start-keep"))
+    observation, action = demos["observation"], demos["action"]
 
     def term() -> torch.Tensor:
-        rows = torch.randint(len(demos), (ws.keep_batch,), generator=generator)
-        return ws.keep_weight * margin_loss(learner, demos, rows)
+        rows = torch.randint(len(action), (ws.keep_batch,), generator=generator)
+        return ws.keep_weight * margin_loss(learner, observation[rows], action[rows])
 
     learner.auxiliary_loss = term
 

@@ -35,13 +35,12 @@ def test_pretraining_pulls_the_values_toward_the_teachers_actions_reproducibly()
     learner = _learner()
     demos = teacher_episodes(learner.cfg)
     assert len(demos) == 200 and (demos["weights_version"] == -1).all()
-    rows = torch.arange(len(demos))
     with torch.no_grad():
-        before = margin_loss(learner, demos, rows).item()
+        before = margin_loss(learner, demos["observation"], demos["action"]).item()
     returned = warm_start(learner)
     assert torch.equal(returned["action"], demos["action"])
     with torch.no_grad():
-        after = margin_loss(learner, demos, rows).item()
+        after = margin_loss(learner, demos["observation"], demos["action"]).item()
     assert after < 0.75 * before
     assert learner.step == 0 and learner.auxiliary_loss is None
     again = _learner()
