@@ -82,6 +82,13 @@ class AlgoConfig(_Model):
     noise_var: float = Field(
         default=0.0, ge=0.0, description="ADFQ TD-target noise variance sigma_w^2 (Eq 4.16)"
     )
+    noise_in_competitors: bool = Field(
+        default=False,
+        description="ADFQ: add sigma_w^2 to the competing-target variances of Eq 4.16-4.19 "
+        "too, not only to Eq 4.25-4.26 (the thesis's limit sigma_w << gamma sigma'); with "
+        "sigma_w above the next-state sigma it makes the mean's upward and downward steps "
+        "nearly equal (bench/ch7_target_bias.py)",
+    )
     policy: Literal["thompson", "egreedy", "greedy"] = Field(
         default="egreedy", description="behaviour policy; Thompson sampling needs kind='adfq'"
     )

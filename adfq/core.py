@@ -43,7 +43,12 @@ Decisions on edge cases (not all are in the thesis):
   algebraically Eq 4.22 but without its cancellation (mu^2 ~ 1e6 next to
   variances ~ 1e-10).
 - sigma_w^2 (`noise_var`) enters c_b, mubar_b and varbar_b only (Eq 4.25-4.26);
-  the competing-target terms of Eq 4.16-4.19 keep gamma^2 var_{s',b'}.
+  the competing-target terms of Eq 4.16-4.19 keep gamma^2 var_{s',b'}. That is the
+  thesis's limit sigma_w << gamma sigma_{s',b} (Eq 4.24, appendix B). With
+  `noise_in_competitors` they carry gamma^2 var_{s',b'} + sigma_w^2 too, as when every next
+  action's target has its own noise. That is nearer the exact likelihood where sigma_w
+  dominates: there the upward step is no longer several times the downward one
+  (bench/ch7_target_bias.py).
 - A terminal transition has no next state: its posterior is the Gaussian
   product of the prior with N(r, terminal_var + sigma_w^2). The variance of
   that product does not depend on how surprising r was.
@@ -93,12 +98,14 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 # ----------------------------------------------------------------------- the compiled rows
 @_jit
 def _row_terms(
-    mu, s, means, spreads, rho, r, g, noise, var_floor, sort, order, t, v, varbar, mubar, logc
-):
+    mu, s, means, spreads, rho, r, g, noise, var_floor, sort, order, t, v, varbar, mubar, logc,
+    competitors,
+):  # fmt: skip
     """One transition's per-next-action terms, in descending order of the TD target when
     `sort` (stable: ties keep action order), else in action order; `order[k]` is the action
     at position k. t = r + gamma mu' and v = gamma^2 var' (var' floored; `spreads` are the
-    variances, or with `rho` the network's rho = -log sigma), then Eq 4.25-4.26: varbar, mubar
+    variances, or with `rho` the network's rho = -log sigma; with `competitors` sigma_w^2 is
+    added to v, so the competing-target terms carry it too), then Eq 4.25-4.26: varbar, mubar
     (the inverse-variance average of the prior and the noisy target) and log c_b."""
     num_actions = means.shape[0]
     for k in range(num_actions):
@@ -116,7 +123,9 @@ def _row_terms(
         spread = float(spreads[order[k]])
         var = math.exp(-2.0 * spread) if rho else spread
         v[k] = max(g * g * max(var, var_floor), _MIN_INTERNAL_VAR)
-        vw = v[k] + noise
+        if competitors:
+            v[k] += noise
+        vw = v[k] if competitors else v[k] + noise
         joint = s + vw
         varbar[k] = s * vw / joint
         mubar[k] = varbar[k] * (mu / s + t[k] / vw)
@@ -202,7 +211,7 @@ def _scratch(num_actions):
 @_jit
 def _posterior_rows(
     mu, spread, means, spreads, rho, r, g, terminal, noise, var_floor, terminal_var, fast, eps,
-    out,
+    competitors, out,
 ):  # fmt: skip
     """The posterior of every row into `out`: ADFQ (Eq 4.16-4.22), or with `fast` Fast ADFQ
     (Eq 4.31; eps < 0 stands for the limit eps -> 0). The prior's and next actions' spreads
@@ -220,7 +229,7 @@ def _posterior_rows(
         else:
             _row_terms(
                 m, s, means[i], spreads[i], rho, r_i, float(g[i]), noise_i, var_floor, not fast,
-                order, t, v, varbar, mubar, logc,
+                order, t, v, varbar, mubar, logc, competitors,
             )  # fmt: skip
             if fast:
                 _fast_log_weights(t, mubar, logc, eps, log_k)
@@ -267,7 +276,9 @@ def _fast_log_weights(t, mubar, logc, eps, log_w):
 
 
 @_jit
-def _mixture_rows(mu, var, means, nvars, r, g, noise, var_floor, mu_out, var_out, weight_out):
+def _mixture_rows(
+    mu, var, means, nvars, r, g, noise, var_floor, competitors, mu_out, var_out, weight_out
+):
     """The components (mu*_b, var*_b, w*_b) of Eq 4.20 of every row, in action order."""
     rows, num_actions = means.shape
     order, t, v, varbar, mubar, logc, mu_star, var_star, log_k, w = _scratch(num_actions)
@@ -275,7 +286,7 @@ def _mixture_rows(mu, var, means, nvars, r, g, noise, var_floor, mu_out, var_out
         s = max(float(var[i]), var_floor)
         _row_terms(
             float(mu[i]), s, means[i], nvars[i], False, float(r[i]), float(g[i]),
-            float(noise[i]), var_floor, True, order, t, v, varbar, mubar, logc,
+            float(noise[i]), var_floor, True, order, t, v, varbar, mubar, logc, competitors,
         )  # fmt: skip
         _row_mixture(t, v, mubar, varbar, logc, mu_star, var_star, log_k)
         _row_softmax(log_k, w)
@@ -362,7 +373,12 @@ class _Inputs:
         self.terminal = np.asarray(terminal, dtype=np.bool_)
 
     def posterior(
-        self, terminal_var: float, like: torch.Tensor, fast: bool = False, eps: float = 0.0
+        self,
+        terminal_var: float,
+        like: torch.Tensor,
+        fast: bool = False,
+        eps: float = 0.0,
+        competitors: bool = False,
     ) -> torch.Tensor:
         """The posterior of every row (`_posterior_rows`) in `like`'s dtype and on its device:
         [B, 2] mean and variance, or with `rho` [B, 3] mean, rho and sigma. On the CPU the loop
@@ -373,7 +389,7 @@ class _Inputs:
         _posterior_rows(
             self.mu, self.spread, self.means, self.spreads, self.rho, self.r, self.g,
             self.terminal, self.noise, self.var_floor, float(terminal_var), fast,
-            eps if eps > 0 else -1.0, out,
+            eps if eps > 0 else -1.0, bool(competitors), out,
         )  # fmt: skip
         return torch.from_numpy(out).to(device=like.device, dtype=like.dtype)
 
@@ -388,6 +404,7 @@ def adfq_mixture(
     noise_var: float | torch.Tensor = 0.0,
     *,
     var_floor: float = VAR_FLOOR,
+    noise_in_competitors: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The components of the approximate posterior Eq 4.20, per next action b.
 
@@ -401,7 +418,10 @@ def adfq_mixture(
         var_floor,
     )  # fmt: skip
     parts = [np.empty(x.means.shape) for _ in range(3)]
-    _mixture_rows(x.mu, x.spread, x.means, x.spreads, x.r, x.g, x.noise, x.var_floor, *parts)
+    _mixture_rows(
+        x.mu, x.spread, x.means, x.spreads, x.r, x.g, x.noise, x.var_floor,
+        bool(noise_in_competitors), *parts,
+    )  # fmt: skip
     like = torch.empty(0, dtype=torch.float64, device=prior_mean.device)
     mu_out, var_out, weight_out = (_tensor(p, like) for p in parts)
     return mu_out, var_out, weight_out
@@ -419,6 +439,7 @@ def adfq_update(
     *,
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
+    noise_in_competitors: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """ADFQ posterior of Q(s, a) after one transition (Eq 4.16-4.22 with sigma_w).
 
@@ -434,6 +455,8 @@ def adfq_update(
         terminal_var: observation variance of r at a terminal transition.
         var_floor: lower bound of the stored variances: prior_var and next_vars on input, the
             posterior variance on output (not of gamma^2 next_vars inside the update).
+        noise_in_competitors: add sigma_w^2 to the competing-target variances of Eq 4.16-4.19
+            as well (module docstring); False is the thesis's Eq 4.24-4.26.
 
     Returns:
         (post_mean [B], post_var [B]) in the dtype and on the device of `prior_mean`.
@@ -445,7 +468,7 @@ def adfq_update(
         prior_mean, prior_var, next_means, next_vars, reward, gamma, terminal, noise_var,
         var_floor,
     )  # fmt: skip
-    post = x.posterior(terminal_var, prior_mean)
+    post = x.posterior(terminal_var, prior_mean, competitors=noise_in_competitors)
     return post[:, 0], post[:, 1]
 
 
@@ -459,6 +482,7 @@ def adfq_rho_update(
     *,
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
+    noise_in_competitors: bool = False,
 ) -> torch.Tensor:
     """`adfq_update` on beliefs as the deep network holds them, (mu, rho = -log sigma)
     (thesis 5.3), with every target of the deep ADFQ loss out of one call.
@@ -466,8 +490,8 @@ def adfq_rho_update(
     Args:
         prior: [B, 2] (mu, rho) of Q(s, a).
         next_beliefs: [B, 2A] (mu | rho) of Q(s', b), the packed layout of `QBeliefNet`.
-        reward, gamma, terminal, noise_var, terminal_var, var_floor: as `adfq_update`; the
-            variances exp(-2 rho) are floored at `var_floor`.
+        reward, gamma, terminal, noise_var, terminal_var, var_floor, noise_in_competitors: as
+            `adfq_update`; the variances exp(-2 rho) are floored at `var_floor`.
 
     Returns:
         [B, 3] in the dtype and on the device of `prior`: the posterior's mean, its
@@ -486,7 +510,7 @@ def adfq_rho_update(
         p[:, 0], p[:, 1], nb[:, :a], nb[:, a:], reward, gamma, terminal, noise_var, var_floor,
         rho=True,
     )  # fmt: skip
-    return x.posterior(terminal_var, prior)
+    return x.posterior(terminal_var, prior, competitors=noise_in_competitors)
 
 
 def fast_adfq_update(

@@ -72,16 +72,20 @@ def _posterior(
     terminated: torch.Tensor,
     noise_var: float,
     var_floor: float,
+    noise_in_competitors: bool,
 ) -> torch.Tensor:
     """``adfq_rho_update`` as a torch operator: the posterior is a numba loop, which Dynamo
     cannot trace, so a compiled loss holds it as one opaque call in its graph."""
     return adfq_rho_update(
-        prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor=var_floor
-    )
+        prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor=var_floor,
+        noise_in_competitors=noise_in_competitors,
+    )  # fmt: skip
 
 
 @_posterior.register_fake
-def _(prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor) -> torch.Tensor:
+def _(
+    prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor, noise_in_competitors
+) -> torch.Tensor:
     return prior.new_empty((prior.shape[0], 3))
 
 
@@ -248,6 +252,9 @@ class ADFQLoss(_TensorTerms, LossModule):
             at it.
         loss_on: "rho" (Huber on -log sigma) or "sigma" (Huber on sigma).
         huber_delta: Huber threshold.
+        var_ceiling: the variance ceiling of the target's beliefs.
+        noise_in_competitors: sigma_w^2 in the competing-target terms too
+            (``adfq.core.adfq_update``).
 
     ``forward(td)`` returns a TensorDict with ``loss_mean`` and ``loss_std`` (sum them to
     optimise) and the metrics ``q_mean`` (mean mu(s, a)), ``sigma_mean``, ``target_mean`` and
@@ -284,6 +291,7 @@ class ADFQLoss(_TensorTerms, LossModule):
         loss_on: str = "rho",
         huber_delta: float = 1.0,
         var_ceiling: float = 1e4,
+        noise_in_competitors: bool = False,
     ) -> None:
         super().__init__()
         if loss_on not in ("rho", "sigma"):
@@ -302,6 +310,7 @@ class ADFQLoss(_TensorTerms, LossModule):
         self.rho_high = -0.5 * math.log(var_floor)
         self.noise_var = noise_var
         self.var_floor = var_floor
+        self.noise_in_competitors = noise_in_competitors
         self.loss_on = loss_on
         self.huber_delta = huber_delta
         self.use_prioritized_weights = "auto"
@@ -403,6 +412,7 @@ class ADFQLoss(_TensorTerms, LossModule):
                 terminated,
                 self.noise_var,
                 var_floor=self.var_floor,
+                noise_in_competitors=self.noise_in_competitors,
             )
             wanted = post[:, :2]
             host_pred, host_post = pred.detach().cpu().numpy(), post.cpu().numpy()
@@ -586,6 +596,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             loss_on=algo.loss_on,
             huber_delta=algo.huber_delta,
             var_ceiling=algo.var_ceiling,
+            noise_in_competitors=algo.noise_in_competitors,
         )
     loss = LeanDQNLoss(network, num_actions, double_dqn=algo.kind == "double_dqn")
     loss.make_value_estimator(gamma=algo.gamma)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -75,6 +76,73 @@ def test_agreement_with_noise_when_noise_is_small_against_next_variances():
     fine = _oracle_errors(1e-3, 0.01)
     assert fine[0] < coarse[0] / 5 and fine[0] < 0.1
     assert fine[1] < 0.02
+
+
+def _signed_oracle_error(noise_ratio: float, competitors: bool, cases: int = 24) -> float:
+    """Mean (ADFQ mean - exact posterior mean) / exact posterior std over random cases with
+    next-state variances ~0.1 (the chapter-7 preset's floor) and sigma_w^2 = ratio * 0.1."""
+    rng = np.random.default_rng(3)
+    errors = []
+    for _ in range(cases):
+        num_actions = int(rng.integers(2, 13))
+        pm, pv, r = rng.normal(0.0, 2.0), 0.1 * rng.uniform(0.5, 2.0), rng.normal()
+        nm, nv = rng.normal(0.0, 1.0, num_actions), 0.1 * rng.uniform(0.5, 2.0, num_actions)
+        noise = noise_ratio * 0.1
+        true_mean, true_var = posterior_moments(pm, pv, nm, nv, r, 0.9, noise, points=4001)
+        mean, _ = adfq_update(
+            _one(pm), _one(pv), _one(nm), _one(nv), _one(r), 0.9, torch.tensor([False]), noise,
+            noise_in_competitors=competitors,
+        )  # fmt: skip
+        errors.append((mean.item() - true_mean) / math.sqrt(true_var))
+    return float(np.mean(errors))
+
+
+def test_noise_in_competitors_is_nearer_the_exact_posterior_when_noise_dominates():
+    """Eq 4.24-4.26 are the limit sigma_w << gamma sigma'. Where sigma_w^2 is ten times
+    gamma^2 var' (the chapter-7 preset: sigma_w^2 = 1, var' near the 0.1 floor) their mean sits
+    well above the exact posterior's; with sigma_w^2 in the competing terms too it is nearer.
+    Where sigma_w is small the two agree."""
+    thesis, competitors = (_signed_oracle_error(10.0, flag) for flag in (False, True))
+    assert thesis > 1.5  # about 2.3 posterior standard deviations too high
+    assert abs(competitors) < 0.5 * thesis
+    small = [_signed_oracle_error(1e-3, flag, cases=8) for flag in (False, True)]
+    assert small[0] == pytest.approx(small[1], abs=0.02)
+
+
+@pytest.mark.parametrize("num_actions", [2, 12, 18])
+def test_noise_in_competitors_is_the_update_with_noise_moved_into_the_next_variances(num_actions):
+    """The option puts sigma_w^2 into every next action's term: the same as the update without
+    noise on next variances var' + sigma_w^2 / gamma^2. A terminal row has no next actions and
+    keeps its N(r, terminal_var + sigma_w^2) likelihood."""
+    g = torch.Generator().manual_seed(num_actions)
+    batch, gamma, noise = 200, 0.95, 0.7
+    args = (
+        torch.randn(batch, dtype=F64, generator=g) * 10,
+        10 ** (torch.rand(batch, dtype=F64, generator=g) * 14 - 10),
+        torch.randn(batch, num_actions, dtype=F64, generator=g) * 10,
+        10 ** (torch.rand(batch, num_actions, dtype=F64, generator=g) * 14 - 10),
+        torch.randn(batch, dtype=F64, generator=g),
+        gamma,
+    )
+    terminal = torch.rand(batch, generator=g) < 0.2
+    mean, var = adfq_update(*args, terminal, noise, noise_in_competitors=True)
+    moved = (*args[:3], args[3].clamp_min(VAR_FLOOR) + noise / gamma**2, *args[4:])
+    want_mean, want_var = adfq_update(*moved, terminal, 0.0)
+    keep = ~terminal
+    torch.testing.assert_close(mean[keep], want_mean[keep], rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(var[keep], want_var[keep], rtol=1e-9, atol=1e-12)
+    plain_mean, plain_var = adfq_update(*args, terminal, noise)
+    torch.testing.assert_close(mean[terminal], plain_mean[terminal], rtol=0, atol=0)
+    assert not torch.allclose(mean[keep], plain_mean[keep])
+    components = adfq_mixture(*args[:5], gamma, noise, noise_in_competitors=True)
+    moments = (components[2] * components[0]).sum(dim=1)
+    torch.testing.assert_close(moments[keep], mean[keep], rtol=1e-9, atol=1e-9)
+    rho = adfq_rho_update(
+        torch.stack((args[0], -0.5 * args[1].log()), dim=1),
+        torch.cat((args[2], -0.5 * args[3].log()), dim=1),
+        args[4], gamma, terminal, noise, noise_in_competitors=True,
+    )  # fmt: skip
+    torch.testing.assert_close(rho[:, 0], mean, rtol=1e-9, atol=1e-9)
 
 
 def _theorem3_batch(num_actions: int, noise_ratio: float, seed: int = 0):
@@ -332,7 +400,8 @@ def test_update_is_finite_for_extreme_inputs(case):
         k: (v.to(dtype) if torch.is_tensor(v) and v.is_floating_point() else v)
         for k, v in case.items()
     }
-    for fn in (adfq_update, fast_adfq_update):
+    competitors = functools.partial(adfq_update, noise_in_competitors=True)
+    for fn in (adfq_update, fast_adfq_update, competitors):
         mean, var = fn(**args)
         assert mean.dtype == dtype
         assert bool(torch.isfinite(mean).all()) and bool(torch.isfinite(var).all())

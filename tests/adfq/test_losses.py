@@ -253,6 +253,7 @@ def _reference_adfq_terms(loss, net, batch, weights):
             batch["terminated"],
             loss.noise_var,
             var_floor=loss.var_floor,
+            noise_in_competitors=loss.noise_in_competitors,
         )
     if loss.loss_on == "rho":
         std_term = F.huber_loss(rho_sa, -0.5 * torch.log(post_var), reduction="none")
@@ -265,12 +266,19 @@ def _reference_adfq_terms(loss, net, batch, weights):
     return (mean_term * w).sum() / w.sum(), (std_term * w).sum() / w.sum(), priority.detach()
 
 
-@pytest.mark.parametrize("loss_on", ["rho", "sigma"])
-@pytest.mark.parametrize("weighted", [False, True])
-def test_packed_forward_equals_the_loss_written_out(loss_on, weighted):
-    """The one-gather, one-Huber forward gives the thesis's two terms, priorities and grads."""
+@pytest.mark.parametrize(
+    ("loss_on", "weighted", "competitors"),
+    [("rho", False, False), ("rho", True, False), ("sigma", False, False),
+     ("sigma", True, False), ("rho", True, True)],
+)  # fmt: skip
+def test_packed_forward_equals_the_loss_written_out(loss_on, weighted, competitors):
+    """The one-gather, one-Huber forward gives the thesis's two terms, priorities and grads;
+    also with sigma_w^2 in the competing-target terms (``algo.noise_in_competitors``)."""
     extra = [f"algo.loss_on={loss_on}", f"replay.prioritized={str(weighted).lower()}"]
+    if competitors:
+        extra += ["algo.noise_var=1.0", "algo.noise_in_competitors=true"]
     _, net, loss, _ = _setup(extra=extra)
+    assert loss.noise_in_competitors is competitors
     loss.use_prioritized_weights = weighted
     g = torch.Generator().manual_seed(5)
     for p in net.parameters():
