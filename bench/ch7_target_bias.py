@@ -141,7 +141,8 @@ def main() -> None:
     )
     columns = (
         "transitions", "share", "gap top-2 mu'", "sigma' (median)", "sigma (median)",
-        "step, TD < 0", "step, TD > 0", "delta", "delta, sigma' at floor", "delta / (1 - gamma)", "mu (mean)",
+        "step, TD < 0", "step, TD > 0", "delta", "delta, sigma' at floor",
+        "delta / (1 - gamma)", "mu (mean)",
     )  # fmt: skip
     table.add_column("s'")
     for column in columns:
