@@ -57,7 +57,8 @@ def play(cfg, net: torch.nn.Module, episodes: int, eps: float, seed: int) -> dic
                 action = int(packed[0, : env.action_space.n].argmax())
             nxt, reward, terminated, truncated, info = env.step(action)
             for key, value in zip(
-                rows, (obs, action, reward, nxt, terminated, bool(np.any(info["observed"]))),
+                rows,
+                (obs, action, reward, nxt, terminated, bool(np.any(info["observed"]))),
                 strict=True,
             ):
                 rows[key].append(value)
