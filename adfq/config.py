@@ -79,6 +79,13 @@ class AlgoConfig(_Model):
         default="adfq", description="Deep ADFQ, DQN or Double DQN"
     )
     gamma: float = Field(default=0.99, gt=0.0, le=1.0, description="discount factor")
+    n_step: int = Field(
+        default=1,
+        ge=1,
+        le=20,
+        description="transitions of n env steps, rewards summed with gamma^k and bootstrapped "
+        "with gamma^n (Ape-X, Rainbow; adfq.nstep); 1 is the thesis's one-step update",
+    )
     noise_var: float = Field(
         default=0.0, ge=0.0, description="ADFQ TD-target noise variance sigma_w^2 (Eq 4.16)"
     )
@@ -486,6 +493,11 @@ class RunConfig(_Model):
         if self.env.id not in wanted:
             raise ValueError(
                 f"warm_start.teacher: {teacher!r} plays {' or '.join(wanted)}, not {self.env.id}"
+            )
+        if self.algo.n_step != 1:
+            raise ValueError(
+                "warm_start.teacher: the teacher's episodes are one-step transitions; "
+                f"set algo.n_step = 1 (got {self.algo.n_step}) or warm_start.teacher = 'none'"
             )
         return self
 

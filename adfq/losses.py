@@ -590,7 +590,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
     if algo.kind == "adfq":
         return ADFQLoss(
             network,
-            gamma=algo.gamma,
+            gamma=algo.gamma**algo.n_step,
             noise_var=algo.noise_var,
             var_floor=algo.var_floor,
             loss_on=algo.loss_on,
@@ -599,7 +599,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             noise_in_competitors=algo.noise_in_competitors,
         )
     loss = LeanDQNLoss(network, num_actions, double_dqn=algo.kind == "double_dqn")
-    loss.make_value_estimator(gamma=algo.gamma)
+    loss.make_value_estimator(gamma=algo.gamma**algo.n_step)
     return loss
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from adfq.actions import LinearSchedule, Policy, apex_epsilon, rho_bounds
 from adfq.batches import transition_columns, transition_rows
 from adfq.config import EnvConfig, RunConfig, derive_seed
+from adfq.nstep import NStepWindow
 from adfq.numpy_nets import NumpyNetwork
 from adfq.policies import build_acting_network, network_outputs
 from envs import env_factory
@@ -120,6 +121,11 @@ class ActorCore:
         self._finished: list[dict[str, Any]] = []
         self._pending: list[_Step] = []
         self._pending_count = 0
+        self._window = (
+            NStepWindow(cfg.algo.n_step, cfg.algo.gamma, self.num_envs)
+            if cfg.algo.n_step > 1
+            else None
+        )
         self.seq = 0
         self._rate_t0 = time.perf_counter()
         self._rate_steps0 = 0
@@ -167,13 +173,15 @@ class ActorCore:
     def act(self) -> None:
         """Act once in every env and keep the transitions for the next ``take``: many steps
         become one TensorDict (one replay insert) instead of one each."""
-        self._pending.append(self._act())
-        self._pending_count += self.num_envs
+        step = self._act()
+        self._pending.append(step)
+        self._pending_count += len(step[1])
 
     def take(self) -> TensorDict | dict[str, np.ndarray] | None:
         """The transitions of every ``act`` since the last ``take``/``flush``, [N] in step
         order, or None if there are none."""
-        if not self._pending:
+        if not self._pending_count:  # nothing yet, or n-step steps that completed nothing
+            self._pending = []
             return None
         data = self._rows(self._pending)
         self._pending = []
@@ -181,8 +189,9 @@ class ActorCore:
         return data
 
     def _act(self) -> _Step:
-        """Act once in every env: this step's columns, as numpy arrays and Python lists (the
-        tensors are made once per TensorDict, in ``_rows``)."""
+        """Act once in every env: the transitions this step completes (one per env, or with
+        ``algo.n_step`` > 1 the n-step ones of ``adfq.nstep``), as numpy arrays and Python
+        lists (the tensors are made once per TensorDict, in ``_rows``)."""
         obs = self._obs
         chosen = self._choose(obs)
         next_obs, reward, term, trunc, self._obs = vector.step(self.envs, chosen)
@@ -194,6 +203,8 @@ class ActorCore:
             if terms[i] or truncs[i]:
                 self._end_episode(i, truncated=truncs[i] and not terms[i])
         self.env_steps += self.num_envs
+        if self._window is not None:
+            return self._window.push(obs, actions, rewards, next_obs, terms, truncs, self.version)
         return obs, actions, rewards, next_obs, terms, truncs, self.version
 
     def _choose(self, obs: np.ndarray) -> np.ndarray:
@@ -280,9 +291,11 @@ class ActorCore:
         }
 
 
-_Step = tuple[np.ndarray, list[int], list[float], np.ndarray, list[bool], list[bool], int]
-"""One ``_act``: obs [E, *obs], actions, rewards, next obs [E, *obs], terminated, truncated,
-weights version."""
+_Step = tuple[
+    np.ndarray, list[int], list[float], np.ndarray, list[bool], list[bool], int | list[int]
+]
+"""One ``_act``: obs [M, *obs], actions, rewards, next obs [M, *obs], terminated, truncated,
+and the weights version (one for the step, or one per row for n-step transitions)."""
 
 
 def _columns(steps: list[_Step]) -> tuple[np.ndarray, ...]:
@@ -297,7 +310,11 @@ def _columns(steps: list[_Step]) -> tuple[np.ndarray, ...]:
         [x for step in column for x in step]
         for column in (columns[1], columns[2], columns[4], columns[5])
     )
-    versions = [v for v, step in zip(columns[6], columns[1], strict=True) for _ in step]
+    versions = [
+        x
+        for v, step in zip(columns[6], columns[1], strict=True)
+        for x in (v if isinstance(v, list) else [v] * len(step))
+    ]
     return (
         obs,
         np.asarray(actions, dtype=np.int64),

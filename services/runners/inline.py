@@ -167,7 +167,9 @@ def train(
             actor.act()
             iteration += 1
             if iteration % _INSERT_EVERY == 0 or actor.env_steps >= lc.total_steps:
-                replay.add(actor.take())
+                taken = actor.take()  # None when n-step windows completed nothing yet
+                if taken is not None:
+                    replay.add(taken)
             history.episodes.extend(actor.pop_episodes())
             if (
                 actor.env_steps > lc.learning_starts

@@ -160,3 +160,13 @@ def test_a_warm_start_teacher_must_play_the_runs_env():
     )
     with pytest.raises(ValidationError, match="warm_start.teacher"):
         load_config(None, ["warm_start.teacher=sweep"], base="attn")
+
+
+def test_n_step_is_one_by_default_and_refuses_one_step_teacher_episodes():
+    assert load_config(None, [], base="attn").algo.n_step == 1
+    assert load_config(None, ["algo.n_step=3"], base="attn").algo.n_step == 3
+    with pytest.raises(ValidationError, match="algo.n_step"):
+        load_config(None, ["algo.n_step=0"], base="attn")
+    with pytest.raises(ValidationError) as info:
+        load_config(None, ["warm_start.teacher=guided", "algo.n_step=3"], base="attn")
+    assert "set algo.n_step = 1 (got 3)" in format_validation_error(info.value)

@@ -367,3 +367,51 @@ def test_acks_stop_short_of_a_missing_message_until_it_arrives():
     assert replay.add(_transitions(2), "a", 9, 0)
     assert replay.acked_through("a", 9, 0) == 2
     assert replay.acked_through("a", "old", 5) == 5  # another incarnation: its own seq
+
+
+def test_n_step_actor_folds_the_one_step_stream_of_its_twin():
+    """An actor with `algo.n_step=3` acts exactly as its one-step twin (same seeds, weights):
+    each of its transitions is the twin's three, rewards summed with gamma^k, next obs three
+    steps on; at a termination the window closes with partial sums, at a time limit its
+    short tail is dropped."""
+    cfg1 = _cfg("env.num_envs=1", "env.kwargs.max_episode_steps=30")
+    cfg3 = _cfg("env.num_envs=1", "env.kwargs.max_episode_steps=30", "algo.n_step=3")
+    one, three = ActorCore(cfg1, 0, incarnation=0), ActorCore(cfg3, 0, incarnation=0)
+    for _ in range(400):
+        one.act()
+        three.act()
+    a, b = one.take(), three.take()
+    gamma = cfg1.algo.gamma
+    rows = {float(x): k for k, x in enumerate(a["observation"][:, 0])}
+    assert len(rows) == a.batch_size[0]  # CartPole's observations identify the steps
+    ends = {"terminated": 0, "truncated": 0}
+    for j in range(b.batch_size[0]):
+        k = rows[float(b["observation"][j, 0])]
+        assert b["action"][j] == a["action"][k]
+        total, m = 0.0, 0
+        while True:
+            total += gamma**m * float(a["next", "reward"][k + m])
+            if a["next", "terminated"][k + m] or m == 2:
+                break
+            m += 1
+        assert float(b["next", "reward"][j]) == pytest.approx(total, rel=1e-6)
+        assert torch.equal(b["next", "observation"][j], a["next", "observation"][k + m])
+        assert bool(b["next", "terminated"][j]) == bool(a["next", "terminated"][k + m])
+        ends["terminated"] += bool(b["next", "terminated"][j])
+        ends["truncated"] += bool(b["next", "truncated"][j])
+    assert ends["terminated"] > 0 and ends["truncated"] > 0
+    assert a.batch_size[0] - b.batch_size[0] == three._window.dropped + 2  # 2 still open
+    assert three._window.dropped == 2 * ends["truncated"]
+
+
+def test_n_step_bootstraps_with_gamma_to_the_n():
+    from adfq.losses import build_loss
+    from adfq.nets import build_network
+
+    for kind in ("adfq", "dqn"):
+        cfg = _cfg(f"algo.kind={kind}", "algo.n_step=4", "algo.policy=egreedy")
+        import gymnasium as gym
+
+        loss = build_loss(cfg, build_network(cfg, gym.spaces.Box(-1, 1, (4,)), 2), 2)
+        gamma = loss.gamma if kind == "adfq" else loss.value_estimator.gamma
+        assert float(gamma) == pytest.approx(cfg.algo.gamma**4)

@@ -33,6 +33,7 @@ def _cfg(*extra: str):
     [
         ("algo.policy=thompson", "replay.prioritized=true"),
         ("algo.kind=double_dqn", "env.num_envs=2", "learner.publish_every=5"),
+        ("algo.policy=thompson", "algo.n_step=3", "env.num_envs=2"),
     ],
 )
 def test_same_seed_same_curve_bit_for_bit(extra):
