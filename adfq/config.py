@@ -339,6 +339,15 @@ class EvaluatorConfig(_Model):
         description="what the evaluator process plays: the network's numpy twin (no torch in "
         "the process) or the torch network itself",
     )
+    playoff_episodes: int = Field(
+        default=10,
+        ge=0,
+        le=1000,
+        description="at the end of a run, the best version and the final weights play this "
+        "many episodes per set on seeds of their own (protocol base seed 2); the final weights "
+        "become the best when they score at least as high; 0: keep the best by its periodic "
+        "score",
+    )
     protocol_episodes: int = Field(
         default=3,
         ge=0,

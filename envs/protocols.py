@@ -57,6 +57,9 @@ REPORT_BASE_SEED = 0
 SELECTION_BASE_SEED = 1
 """Tracking episode sets of the live evaluator, which picks a run's best version: other
 episodes than the reported ones, so the selection does not flatter the reported figures."""
+PLAYOFF_BASE_SEED = 2
+"""Tracking episode sets of the end-of-run playoff between the best version and the final
+weights (``evaluator.playoff_episodes``): neither the reported nor the live selection's."""
 THESIS_EPS = 0.05
 """Evaluation epsilon of sections 4.4 (semi-greedy) and 5.4.1 (CartPole)."""
 

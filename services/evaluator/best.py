@@ -19,12 +19,13 @@ import numpy as np
 
 from services.plumbing.atomic import load_latest, write_durably
 
-__all__ = ["BEST_SCHEMA", "BestCheckpoint", "read_best"]
+__all__ = ["BEST_SCHEMA", "BestCheckpoint", "read_best", "score_of"]
 
 BEST_SCHEMA = "adfq.evaluator.best/1"
 
 
-def _score(result: dict[str, Any]) -> float | None:
+def score_of(result: dict[str, Any]) -> float | None:
+    """The value of a result's headline metric (None when missing or not finite)."""
     value = result.get(result.get("headline", "return_mean"))
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         return None
@@ -77,11 +78,35 @@ class BestCheckpoint:
     def offer(self, result: dict[str, Any], state_dict: dict[str, Any]) -> bool:
         """Keep ``state_dict`` (tensors or numpy arrays) if ``result`` beats the best so far;
         True when it did. The file is the same safetensors either way."""
-        from safetensors.numpy import save_file
-
-        score = _score(result)
+        score = score_of(result)
         if score is None or (self.score is not None and score <= self.score):
             return False
+        self._write(result, score, state_dict)
+        return True
+
+    def crown(
+        self, result: dict[str, Any], state_dict: dict[str, Any], playoff: dict[str, Any]
+    ) -> None:
+        """Make ``state_dict`` the best whatever its periodic score (the end-of-run playoff
+        found it at least as good); ``result`` is its periodic evaluation, whose score later
+        evaluations of a resumed run are compared with, and ``playoff`` is kept beside it."""
+        score = score_of(result)
+        self._write({**result, "playoff": playoff}, score, state_dict)
+
+    def weights(self) -> dict[str, np.ndarray]:
+        """The best version's network weights as numpy arrays (the ``net.`` keys unprefixed).
+
+        Raises:
+            FileNotFoundError: no best yet (nor its previous copy).
+        """
+        from safetensors.numpy import load_file
+
+        tensors = load_latest(self.path, lambda p: load_file(str(p)), self.log)[0]
+        return {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
+
+    def _write(self, result: dict[str, Any], score: float | None, state_dict: dict) -> None:
+        from safetensors.numpy import save_file
+
         meta = {
             "schema": BEST_SCHEMA,
             "version": result.get("version"),
@@ -96,7 +121,6 @@ class BestCheckpoint:
         sidecar = self.path.with_suffix(".json")
         write_durably(sidecar, lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
         self.score, self.version = score, result.get("version")
-        return True
 
 
 def _host(value: Any) -> np.ndarray:

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from envs.protocols import EvaluationStopped
-from services.evaluator.best import BestCheckpoint
+from envs.protocols import PLAYOFF_BASE_SEED, EvaluationStopped
+from services.evaluator.best import BestCheckpoint, score_of
 from services.evaluator.core import EvalSchedule, EvaluatorCore
 from services.evaluator.frames import episode_picture
 from services.plumbing import wire
@@ -41,6 +41,9 @@ from services.plumbing.versions import VersionCeiling
 
 FINAL_MAX_S = 20.0
 """Longest the final evaluation may take (the launcher kills a service 30 s after SIGTERM)."""
+PLAYOFF_MAX_S = 26.0
+"""Seconds after the stop by which the end-of-run playoff must be done, else it is given up
+and the best stays as it was (the final listen and evaluation come out of the same time)."""
 FINAL_LISTEN_S = 1.5
 """Seconds a stopping evaluator listens for the replay's last count (it reports every 1 s)."""
 SUMMARY_KEYS = ("version", "step", "return_mean", "return_std", "q_mean")
@@ -93,6 +96,9 @@ class EvaluatorService:
         self.ceiling = VersionCeiling(shell.run_dir)
         self.last_error: str | None = None
         self.eval_cpu_s: float | None = None
+        # The newest weights evaluated and their result: the end-of-run playoff's "final".
+        self._newest: tuple[dict[str, Any], dict[str, Any]] | None = None
+        self.playoff: dict[str, Any] | None = None
 
     def run(self) -> None:
         shell = self.shell
@@ -109,16 +115,77 @@ class EvaluatorService:
 
     def final(self, listen_s: float = FINAL_LISTEN_S) -> None:
         """On stop: evaluate once more if the run's budget is spent and its last due point is
-        still owed (the inline trainer's evaluation at the end of the run)."""
-        deadline = time.monotonic() + listen_s
+        still owed (the inline trainer's evaluation at the end of the run), then, at the end
+        of the budget, play the best version off against the final weights (``playoff_off``)."""
+        started = time.monotonic()
+        deadline = started + listen_s
         while time.monotonic() < deadline:  # the replay's final count, the newest weights
             self.poll(timeout=0.05)
         steps = self.env_steps or 0
+        spent = steps >= self.shell.cfg.learner.total_steps
         owed = self.schedule is not None and self.schedule.due(steps)
-        if owed and self._weights is not None and steps >= self.shell.cfg.learner.total_steps:
+        if owed and self._weights is not None and spent:
             deadline = time.monotonic() + FINAL_MAX_S
             if not self.evaluate_now(should_stop=lambda: time.monotonic() > deadline):
                 self.shell.log.warning("final evaluation given up after %.0f s", FINAL_MAX_S)
+        if spent:
+            self.playoff_off(started + PLAYOFF_MAX_S)
+
+    def playoff_off(self, deadline: float) -> None:
+        """The best version against the newest weights evaluated, ``playoff_episodes`` per set
+        on seeds of their own (``PLAYOFF_BASE_SEED``); the newest become the best when they
+        score at least as high. The best by the periodic score is the maximum of many noisy
+        estimates (3 episodes per set), so it is often an earlier and weaker version than the
+        final weights (docs/reproducing.md, "Which model a run hands over")."""
+        episodes = self.shell.cfg.evaluator.playoff_episodes
+        if episodes == 0 or self._newest is None or self.best.version is None:
+            return
+        state, result = self._newest
+        if result.get("version") == self.best.version:
+            return
+        log = self.shell.log
+        try:
+            contenders = {"best": self.best.weights(), "final": state}
+            if self.core.network == "torch":
+                import torch
+
+                contenders["best"] = {k: torch.from_numpy(v) for k, v in contenders["best"].items()}
+            scores: dict[str, float | None] = {}
+            for name, weights in contenders.items():
+                version = self.best.version if name == "best" else result.get("version")
+                played = self.core.evaluate(
+                    weights,
+                    version,
+                    result.get("step"),
+                    episodes,
+                    should_stop=lambda: time.monotonic() > deadline,
+                    base_seed=PLAYOFF_BASE_SEED,
+                )
+                scores[name] = score_of(played)
+        except EvaluationStopped:
+            log.warning("playoff given up at its deadline; the best stays %s", self.best.version)
+            return
+        except Exception as err:  # a damaged best file, an env that raises: keep the best
+            log.warning("playoff failed (%s); the best stays version %s", err, self.best.version)
+            return
+        self.playoff = {
+            "episodes": episodes,
+            "base_seed": PLAYOFF_BASE_SEED,
+            "headline": result.get("headline"),
+            "best_version": self.best.version,
+            "best_score": scores["best"],
+            "final_version": result.get("version"),
+            "final_score": scores["final"],
+        }
+        final, best = scores["final"], scores["best"]
+        won = final is not None and (best is None or final >= best)
+        self.playoff["winner"] = "final" if won else "best"
+        log.info("playoff: %s", self.playoff)
+        if won:
+            try:
+                self.best.crown(result, state, self.playoff)
+            except OSError as err:
+                log.warning("best version not written: %s", err)
 
     def poll(self, timeout: float) -> None:
         """Take the newest replay env-step count and the newest weights that arrived."""
@@ -207,6 +274,7 @@ class EvaluatorService:
         self.eval_cpu_s = round(time.process_time() - cpu, 3)
         result = finite({**result, "learner_step": msg.learner_step, "cpu_s": self.eval_cpu_s})
         self.last = result
+        self._newest = (msg.state_dict, result)
         self.evaluations += 1
         try:
             if self.best.offer(result, msg.state_dict):

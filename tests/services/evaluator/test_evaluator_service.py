@@ -257,3 +257,73 @@ def test_stopping_at_the_end_of_the_budget_evaluates_the_owed_last_due_point(tmp
         assert (run.service.last["version"], run.service.last["step"]) == (2, 300)
     finally:
         run.close()
+
+
+def _controller(base: dict, good: bool) -> dict:
+    """CartPole weights by hand: `good` pushes toward the side the pole falls to (it balances),
+    else always pushes left (about 10 steps)."""
+    state = {k: torch.zeros_like(v) for k, v in base.items()}
+    if good:
+        lean = torch.tensor([0.0, 0.0, 1.0, 1.0])
+        state["body.layers.0.weight"][0], state["body.layers.0.weight"][1] = lean, -lean
+        state["head.weight"][1, 0] = state["head.weight"][0, 1] = 1.0  # mu_right, mu_left
+    else:
+        state["head.bias"][0] = 1.0
+    return state
+
+
+def _publish(run: _Run, version: int, state: dict) -> None:
+    data = wire.encode(wire.Weights(version, 0, state), run.cfg.name)
+    run.weights_pub.put(data)
+    run.poll_until(f"version {version}", lambda: run.service._weights == data)
+
+
+def test_the_playoff_hands_over_the_final_weights_only_when_they_play_as_well(tmp_path):
+    """At the end of the budget the best version and the final weights play more episodes on
+    seeds of their own. Identical weights under a newer version tie and the final ones take
+    over; a final policy that falls at once leaves the best as it was."""
+    for final_good, winner in ((True, "final"), (False, "best")):
+        folder = tmp_path / winner
+        run = _Run(folder, _cfg("learner.total_steps=300", "evaluator.playoff_episodes=4"))
+        service = run.service
+        try:
+            run.step_to(0)
+            good = _controller(run.base, good=True)
+            _publish(run, 1, good)
+            run.step_to(150)
+            final = good if final_good else _controller(run.base, good=False)
+            _publish(run, 2, final)
+            run.step_to(300)
+            assert service.evaluations == 2 and service.best.version == 1  # a tie keeps v1
+            service.shell.stop.set()
+            service.final(listen_s=0.1)
+        finally:
+            run.close()
+        playoff = service.playoff
+        assert playoff is not None and playoff["winner"] == winner
+        assert (playoff["best_version"], playoff["final_version"], playoff["episodes"]) == (1, 2, 4)
+        if final_good:
+            assert playoff["final_score"] == playoff["best_score"]
+        else:
+            assert playoff["final_score"] < playoff["best_score"]
+        meta = read_best(RunDir(folder).best, service.shell.log)
+        assert meta["version"] == (2 if winner == "final" else 1)
+        assert ("playoff" in meta["results"]) == (winner == "final")
+        kept = network_weights(load_file(str(RunDir(folder).best)))
+        want = final if winner == "final" else good
+        assert all(torch.equal(kept[k], v) for k, v in want.items())
+
+
+def test_no_playoff_when_the_best_is_the_final_version_or_it_is_off(tmp_path):
+    for extra, versions in ((("evaluator.playoff_episodes=0",), (1, 2)), ((), (1,))):
+        run = _Run(tmp_path / str(len(versions)), _cfg("learner.total_steps=300", *extra))
+        try:
+            run.step_to(0)
+            for i, version in enumerate(versions):
+                _publish(run, version, _controller(run.base, good=version == 1))
+                run.step_to(150 * (i + 1) if len(versions) > 1 else 300)
+            run.service.shell.stop.set()
+            run.service.final(listen_s=0.1)
+        finally:
+            run.close()
+        assert run.service.playoff is None and run.service.best.version == 1
