@@ -116,7 +116,7 @@ class EvaluatorService:
     def final(self, listen_s: float = FINAL_LISTEN_S) -> None:
         """On stop: evaluate once more if the run's budget is spent and its last due point is
         still owed (the inline trainer's evaluation at the end of the run), then, at the end
-        of the budget, play the best version off against the final weights (``playoff_off``)."""
+        of the budget, play the best version off against the final weights (``play_off``)."""
         started = time.monotonic()
         deadline = started + listen_s
         while time.monotonic() < deadline:  # the replay's final count, the newest weights
@@ -129,9 +129,9 @@ class EvaluatorService:
             if not self.evaluate_now(should_stop=lambda: time.monotonic() > deadline):
                 self.shell.log.warning("final evaluation given up after %.0f s", FINAL_MAX_S)
         if spent:
-            self.playoff_off(started + PLAYOFF_MAX_S)
+            self.play_off(started + PLAYOFF_MAX_S)
 
-    def playoff_off(self, deadline: float) -> None:
+    def play_off(self, deadline: float) -> None:
         """The best version against the newest weights evaluated, ``playoff_episodes`` per set
         on seeds of their own (``PLAYOFF_BASE_SEED``); the newest become the best when they
         score at least as high. The best by the periodic score is the maximum of many noisy
