@@ -314,12 +314,12 @@ def router(
     rules (run name and actor count from the config) and counts what they refuse.
     """
     import signal
-    import threading
 
+    from services.plumbing.signals import StopEvent
     from services.runners.router import serve_router
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)])
-    stop = threading.Event()
+    stop = StopEvent()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     tls = cfg.transport.tls.enabled

@@ -28,6 +28,7 @@ from adfq.losses import large_margin_loss, packed_beliefs
 from envs import env_factory
 from envs.tracking.teachers import make_teacher
 from services.learner.core import LearnerCore
+from services.plumbing.signals import StopEvent
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ _LOG_EVERY = 1000
 
 
 def play_teacher(
-    env: Any, teacher: Any, seeds: Iterable[int], stop: threading.Event | None = None
+    env: Any, teacher: Any, seeds: Iterable[int], stop: threading.Event | StopEvent | None = None
 ) -> TensorDict:
     """The transitions [N] of one episode of ``env`` per reset seed, played by ``teacher``
     (``reset(env)``, ``act(obs)``); fewer episodes when ``stop`` is set (at least one)."""
@@ -65,7 +66,7 @@ def play_teacher(
     )
 
 
-def teacher_episodes(cfg: RunConfig, stop: threading.Event | None = None) -> TensorDict:
+def teacher_episodes(cfg: RunConfig, stop: threading.Event | StopEvent | None = None) -> TensorDict:
     """``play_teacher`` of ``cfg.warm_start.episodes`` episodes of ``cfg.env`` by
     ``cfg.warm_start.teacher``, on reset seeds derived from the run's seed (``warm-start``)."""
     ws = cfg.warm_start
@@ -89,7 +90,7 @@ def margin_loss(
 def pretrain(
     learner: LearnerCore,
     demos: TensorDict,
-    stop: threading.Event | None = None,
+    stop: threading.Event | StopEvent | None = None,
     logger: logging.Logger = log,
 ) -> None:
     """``warm_start.updates`` of the learner's own updates on uniform batches of ``demos``,
@@ -140,7 +141,7 @@ def keep_margin(learner: LearnerCore, demos: TensorDict) -> None:
 def warm_start(
     learner: LearnerCore,
     fresh: bool = True,
-    stop: threading.Event | None = None,
+    stop: threading.Event | StopEvent | None = None,
     logger: logging.Logger = log,
 ) -> TensorDict | None:
     """Play the teacher, pretrain (when ``fresh``: not for a learner restored from its

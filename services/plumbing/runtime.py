@@ -31,6 +31,7 @@ from services.plumbing.certs import identity
 from services.plumbing.recording import Recorder
 from services.plumbing.rundir import RunDir
 from services.plumbing.runlock import Generation
+from services.plumbing.signals import StopEvent
 from services.plumbing.stats import ServiceStats, publish_values
 from services.plumbing.transport import STATS, Keys, declare_alive, declare_publisher, open_session
 
@@ -101,7 +102,7 @@ class ServiceShell:
         self.folder = RunDir(run_dir)
         self.log = logging.getLogger(f"adfq.{role}")
         self.keys = Keys(cfg.name)
-        self.stop = threading.Event()
+        self.stop = StopEvent()
         self._orphaned = False
         self._install_signals()
         self.session: zenoh.Session = open_session(

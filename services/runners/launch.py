@@ -24,7 +24,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from adfq.config import RunConfig
 from services.plumbing import access
 from services.plumbing.rundir import ConfigMismatch, RunDir
 from services.plumbing.runlock import GENERATION_ENV, RunFolderBusy, RunLock
+from services.plumbing.signals import StopEvent
 from services.plumbing.transport import Keys, endpoint, free_port
 from services.runners.router import Router
 from services.runners.spawn import (
@@ -210,7 +210,7 @@ class Launcher:
         self.budget = budget
         self.live = live
         self.keys = Keys(cfg.name)
-        self.stop = threading.Event()
+        self.stop = StopEvent()
         self.model = RunModel(cfg.name, window=MODEL_WINDOW)
         """The run as the services report it (`services.watchers.model`): each service's
         latest stats, in its role's model, and the last evaluation."""

@@ -11,6 +11,7 @@ import time
 import typer
 
 from services.plumbing.certs import ROUTER
+from services.plumbing.signals import StopEvent
 
 __all__ = ["Router", "serve_router"]
 
@@ -101,7 +102,9 @@ class Router:
         self.session.close()
 
 
-def serve_router(cfg, endpoints: list[str], connect: list[str], stop: threading.Event) -> None:
+def serve_router(
+    cfg, endpoints: list[str], connect: list[str], stop: threading.Event | StopEvent
+) -> None:
     """`adfq-train router`: run the run's router until `stop` is set.
 
     Raises:
