@@ -125,7 +125,9 @@ def _row_terms(
         v[k] = max(g * g * max(var, var_floor), _MIN_INTERNAL_VAR)
         if competitors:
             v[k] += noise
-        vw = v[k] if competitors else v[k] + noise
+            vw = v[k]
+        else:
+            vw = v[k] + noise
         joint = s + vw
         varbar[k] = s * vw / joint
         mubar[k] = varbar[k] * (mu / s + t[k] / vw)

@@ -38,9 +38,11 @@ class NStepWindow:
             raise ValueError(f"gamma: must be in (0, 1] (got {gamma})")
         self.n = n
         self.discounts = gamma ** np.arange(n, dtype=np.float64)
-        # Per env: the open transitions' (obs, action, version) and the rewards since the oldest.
-        self._starts: list[deque[tuple[np.ndarray, int, int]]] = [deque() for _ in range(num_envs)]
-        self._rewards: list[deque[float]] = [deque() for _ in range(num_envs)]
+        # Per env, oldest first: (obs, action, version, reward) of each open transition's
+        # first step; the rewards of the later entries complete the earlier ones.
+        self._open: list[deque[tuple[np.ndarray, int, int, float]]] = [
+            deque() for _ in range(num_envs)
+        ]
         self.dropped = 0
 
     def push(
@@ -63,43 +65,30 @@ class NStepWindow:
             (obs [M, *obs], actions, n-step rewards, next obs [M, *obs], terminated,
             truncated, versions), M >= 0, env by env, oldest first within an env.
         """
-        out_obs, out_next = [], []
-        out_act, out_rew, out_term, out_trunc, out_ver = [], [], [], [], []
+        rows: list[tuple] = []
 
         def emit(i: int, terminated: bool, truncated: bool) -> None:
-            start_obs, action, start_version = self._starts[i].popleft()
-            window = np.fromiter(self._rewards[i], dtype=np.float64)
-            out_obs.append(start_obs)
-            out_next.append(next_obs[i])
-            out_act.append(action)
-            out_rew.append(float(window @ self.discounts[: window.size]))
-            out_term.append(terminated)
-            out_trunc.append(truncated)
-            out_ver.append(start_version)
-            self._rewards[i].popleft()
+            window = self._open[i]
+            total = float(np.dot([entry[3] for entry in window], self.discounts[: len(window)]))
+            start_obs, action, start_version, _ = window.popleft()
+            rows.append(
+                (start_obs, action, total, next_obs[i], terminated, truncated, start_version)
+            )
 
         for i in range(len(actions)):
-            self._starts[i].append((obs[i].copy(), int(actions[i]), int(version)))
-            self._rewards[i].append(float(rewards[i]))
+            # The caller hands over fresh arrays every step (the one-step path keeps them too).
+            self._open[i].append((obs[i], int(actions[i]), int(version), float(rewards[i])))
             if terms[i]:
-                while self._starts[i]:
+                while self._open[i]:
                     emit(i, True, False)
                 continue
-            if len(self._starts[i]) == self.n:
+            if len(self._open[i]) == self.n:
                 emit(i, False, bool(truncs[i]))
             if truncs[i]:
-                self.dropped += len(self._starts[i])
-                self._starts[i].clear()
-                self._rewards[i].clear()
-        if not out_obs:
+                self.dropped += len(self._open[i])
+                self._open[i].clear()
+        if not rows:
             empty = np.empty((0, *obs.shape[1:]), dtype=obs.dtype)
             return empty, [], [], empty.copy(), [], [], []
-        return (
-            np.stack(out_obs),
-            out_act,
-            out_rew,
-            np.stack(out_next),
-            out_term,
-            out_trunc,
-            out_ver,
-        )
+        starts, acts, totals, nexts, ends, cuts, versions = map(list, zip(*rows, strict=True))
+        return np.stack(starts), acts, totals, np.stack(nexts), ends, cuts, versions

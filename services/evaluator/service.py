@@ -96,8 +96,8 @@ class EvaluatorService:
         self.ceiling = VersionCeiling(shell.run_dir)
         self.last_error: str | None = None
         self.eval_cpu_s: float | None = None
-        # The newest weights evaluated and their result: the end-of-run playoff's "final".
-        self._newest: tuple[dict[str, Any], dict[str, Any]] | None = None
+        # The weights `last` evaluated: the end-of-run playoff's "final".
+        self._last_weights: dict[str, Any] | None = None
         self.playoff: dict[str, Any] | None = None
 
     def run(self) -> None:
@@ -138,21 +138,24 @@ class EvaluatorService:
         estimates (3 episodes per set), so it is often an earlier and weaker version than the
         final weights (docs/reproducing.md, "Which model a run hands over")."""
         episodes = self.shell.cfg.evaluator.playoff_episodes
-        if episodes == 0 or self._newest is None or self.best.version is None:
+        state, result = self._last_weights, self.last
+        if episodes == 0 or state is None or self.best.version is None:
             return
-        state, result = self._newest
         if result.get("version") == self.best.version:
             return
         log = self.shell.log
         try:
-            contenders = {"best": self.best.weights(), "final": state}
+            best = self.best.weights()
             if self.core.network == "torch":
                 import torch
 
-                contenders["best"] = {k: torch.from_numpy(v) for k, v in contenders["best"].items()}
+                best = {k: torch.from_numpy(v) for k, v in best.items()}
+            contenders = {
+                "best": (best, self.best.version),
+                "final": (state, result.get("version")),
+            }
             scores: dict[str, float | None] = {}
-            for name, weights in contenders.items():
-                version = self.best.version if name == "best" else result.get("version")
+            for name, (weights, version) in contenders.items():
                 played = self.core.evaluate(
                     weights,
                     version,
@@ -273,8 +276,7 @@ class EvaluatorService:
             return True
         self.eval_cpu_s = round(time.process_time() - cpu, 3)
         result = finite({**result, "learner_step": msg.learner_step, "cpu_s": self.eval_cpu_s})
-        self.last = result
-        self._newest = (msg.state_dict, result)
+        self.last, self._last_weights = result, msg.state_dict
         self.evaluations += 1
         try:
             if self.best.offer(result, msg.state_dict):
