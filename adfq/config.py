@@ -441,6 +441,13 @@ class TransportConfig(_Model):
     )
     connect: list[str] = Field(default_factory=list, description="endpoints to connect to")
     multicast_scouting: bool = Field(default=False, description="discover peers by UDP multicast")
+    connect_retry_s: float = Field(
+        default=120.0,
+        ge=0.0,
+        le=3600.0,
+        description="a service in client mode keeps trying to reach its router this long "
+        "before it exits 1 (services on several machines start in any order)",
+    )
     tls: TlsConfig = Field(default_factory=TlsConfig, description="TLS links")
     auth: AuthConfig = Field(default_factory=AuthConfig, description="authentication")
     access_control: bool = Field(

@@ -118,7 +118,7 @@ def _run_service(
     import importlib
 
     from services.plumbing.rundir import RunDir
-    from services.plumbing.runtime import Endpoints
+    from services.plumbing.runtime import Endpoints, SessionUnavailable
 
     cfg = _load(config, [*(overrides or []), *secrets_overrides(secrets)], run_dir)
     connect, listen, mode = endpoints
@@ -134,10 +134,14 @@ def _run_service(
         RunDir(run_dir).write_config_once(cfg)
     where = Endpoints(connect=list(connect or []), listen=list(listen or []), mode=mode)
     main = importlib.import_module(f"services.{role}.service").main
-    if role == "actor":
-        main(run_dir, where, actor_id)
-    else:
-        main(run_dir, where)
+    try:
+        if role == "actor":
+            main(run_dir, where, actor_id)
+        else:
+            main(run_dir, where)
+    except SessionUnavailable as err:
+        typer.echo(str(err), err=True)
+        raise typer.Exit(1) from err
 
 
 def _launch_overrides(overrides: list[str] | None, env: str | None, steps: int | None) -> list[str]:

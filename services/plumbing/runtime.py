@@ -72,6 +72,11 @@ def configure_logging(role: str, service_id: str) -> logging.Logger:
     return logging.getLogger(f"adfq.{role}")
 
 
+class SessionUnavailable(RuntimeError):
+    """A service could not open its Zenoh session: no router reachable (client mode), the
+    listen port taken, or credentials refused."""
+
+
 class ServiceShell:
     """Session, liveliness token, stats publisher, rejects counter, recorder and stop event.
 
@@ -105,15 +110,24 @@ class ServiceShell:
         self.stop = StopEvent()
         self._orphaned = False
         self._install_signals()
-        self.session: zenoh.Session = open_session(
-            endpoints.mode,
-            endpoints.listen or None,
-            endpoints.connect,
-            cfg.transport.multicast_scouting,
-            security=session_security(
-                cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id)
-            ),
-        )
+        retry_for = cfg.transport.connect_retry_s if endpoints.mode == "client" else 0.0
+        try:
+            self.session: zenoh.Session = open_session(
+                endpoints.mode,
+                endpoints.listen or None,
+                endpoints.connect,
+                cfg.transport.multicast_scouting,
+                security=session_security(
+                    cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id)
+                ),
+                retry_for=retry_for,
+            )
+        except zenoh.ZError as err:
+            raise SessionUnavailable(
+                f"{role}/{service_id}: no Zenoh session ({endpoints.mode} mode, connect "
+                f"{endpoints.connect or 'none'}, after {retry_for:.0f} s of retries: "
+                f"transport.connect_retry_s): {err}"
+            ) from err
         self._token = declare_alive(self.session, self.keys.alive(role, service_id))
         self._stats_pub = declare_publisher(self.session, self.keys.stats(role, service_id), STATS)
         self.rejects = wire.RejectCounter(self.log, what=f"{role} message")

@@ -325,13 +325,17 @@ def open_session(
     if config is None:
         config = zenoh_config(mode, listen, connect, multicast_scouting, extra, security)
     deadline = time.monotonic() + retry_for
+    told = False
     while True:
         try:
             return zenoh.open(config)
-        except zenoh.ZError:
+        except zenoh.ZError as err:
             if time.monotonic() >= deadline:
                 raise
-            time.sleep(0.1)
+            if not told:
+                log.warning("cannot open the session yet (%s); retrying for %.0f s", err, retry_for)
+                told = True
+            time.sleep(0.25)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

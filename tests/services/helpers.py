@@ -45,15 +45,25 @@ def stats_records(run_dir: Path, role: str) -> list[dict[str, Any]]:
     return [v for _, v in sorted(found, key=lambda x: x[0])]
 
 
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.5):
-    """Poll `predicate()` until it returns a truthy value; fail the test after `timeout` s."""
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.5, explain=None):
+    """Poll `predicate()` until it returns a truthy value; fail the test after `timeout` s,
+    with what `explain()` says (a log's tail, the last status) when it is given."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+    detail = f"\n{explain()}" if explain is not None else ""
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}{detail}")
+
+
+def log_tail(path: Path, lines: int = 60) -> str:
+    """The last `lines` lines of a service log, for a failing test's message."""
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except FileNotFoundError:
+        return f"(no log at {path})"
 
 
 def launch_state(run_dir: Path) -> dict[str, Any] | None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.services.helpers import FAST, cli, stats_records, wait_for
+from tests.services.helpers import FAST, cli, log_tail, stats_records, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -96,6 +96,7 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
             _in(b, cli("actor", "--run-dir", str(host_b_dir), "--actor-id", "0", *common), log)
         )
     try:
+        seen = {}
 
         def status():
             out = subprocess.run(
@@ -120,7 +121,12 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
                 text=True,
                 timeout=60,
             )
-            return json.loads(out.stdout) if out.stdout.strip() else None
+            seen["last"] = json.loads(out.stdout) if out.stdout.strip() else out.stderr[-1500:]
+            return seen["last"] if out.stdout.strip() else None
+
+        def explain():
+            last = json.dumps(seen.get("last"), indent=1)[-3000:]
+            return f"last status: {last}\nservices.log:\n{log_tail(tmp_path / 'services.log')}"
 
         def flowing():
             s = status()
@@ -131,7 +137,7 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
             ok = replay.get("inserted", 0) >= 500 and actor.get("version", -1) >= 1
             return ok and s
 
-        s = wait_for(flowing, 150, "transitions in replay and weights at the actor", 1.0)
+        s = wait_for(flowing, 150, "transitions in replay and weights at the actor", 1.0, explain)
         assert {"replay/0", "learner/0", "actor/0"} <= set(s["alive"])
         assert s["stats"]["replay/0"]["actors"]["0"]["transitions"] >= 500
         assert s["stats"]["replay/0"]["gaps"] == 0
@@ -172,7 +178,9 @@ def test_actor_on_another_host_through_a_router(two_hosts, tmp_path):
             refused = s["stats"]["router/0"].get("refused_connections", 0) >= 2 if s else False
             return counted and refused and s["stats"]["replay/0"]["inserted"] > before and s
 
-        s = wait_for(refused_and_unnoticed, 60, "refusals counted while the run goes on", 1.0)
+        s = wait_for(
+            refused_and_unnoticed, 60, "refusals counted while the run goes on", 1.0, explain
+        )
         assert s["stats"]["replay/0"]["gaps"] == 0 and s["stats"]["replay/0"]["rejected"] == 0
         assert s["stats"]["actor/0"]["rejected"] == 0  # no forged weights reached the actor
     finally:
