@@ -283,6 +283,14 @@ class LearnerConfig(_Model):
         description="environment steps per learner update (inline and distributed: the "
         "replay's default samples_per_insert is batch_size / train_freq)",
     )
+    updates_per_step: int = Field(
+        default=1,
+        ge=1,
+        le=16,
+        description="learner updates per due env step (the replay ratio, with train_freq: "
+        "updates_per_step / train_freq updates per env step; the replay's default "
+        "samples_per_insert scales with it)",
+    )
     learning_starts: int = Field(
         default=1000,
         ge=0,
@@ -521,14 +529,14 @@ class RunConfig(_Model):
         """The replay section with the learner's schedule filled in where it is None.
 
         ``min_size`` = ``learning_starts`` (at least one batch), ``samples_per_insert`` =
-        ``batch_size / train_freq``, so a distributed run makes as many updates per env step
-        as the inline trainer; ``error_window`` leaves room for every actor's in-flight
+        ``batch_size x updates_per_step / train_freq``, so a distributed run makes as many
+        updates per env step as the inline trainer; ``error_window`` leaves room for every actor's in-flight
         messages (at least Reverb's ``2 max(1, spi)`` plus one batch), so actors and learner
         overlap instead of taking turns.
         """
         replay, learner, actor = self.replay, self.learner, self.actor
         spi = (
-            learner.batch_size / learner.train_freq
+            learner.batch_size * learner.updates_per_step / learner.train_freq
             if replay.samples_per_insert is None
             else replay.samples_per_insert
         )

@@ -4,7 +4,7 @@
 Loop per iteration t (one step in each of the actor's envs):
     actor.act(); every 8th iteration actor.take() -> replay.add(...) (the steps of 8
         iterations in one insert: a TorchRL insert costs about as much for 8 rows as for 1)
-    if env_steps > learning_starts and t % train_freq == 0:
+    if env_steps > learning_starts and t % train_freq == 0, updates_per_step times:
         replay.sample(batch) -> learner.update -> replay.update_priorities (prioritised)
         a newer learner version -> actor.set_weights (publish_every controls how often)
     at every multiple of evaluator.every_steps env steps (EvalSchedule, as the evaluator
@@ -176,16 +176,17 @@ def train(
                 and replay.inserted >= lc.batch_size
                 and iteration % lc.train_freq == 0
             ):
-                batch, indices = replay.sample(lc.batch_size)
-                metrics, priorities = learner.update(batch)
-                if cfg.replay.prioritized:
-                    replay.update_priorities(indices, priorities)
+                for _ in range(lc.updates_per_step):
+                    batch, indices = replay.sample(lc.batch_size)
+                    metrics, priorities = learner.update(batch)
+                    if cfg.replay.prioritized:
+                        replay.update_priorities(indices, priorities)
+                    if learner.step % _TRAIN_LOG_EVERY == 0:
+                        history.train.append({**metrics, "env_step": actor.env_steps})
+                        if board is not None:
+                            board.publish(actor, replay, learner, metrics)
                 if learner.version > actor.version:
                     publish()
-                if learner.step % _TRAIN_LOG_EVERY == 0:
-                    history.train.append({**metrics, "env_step": actor.env_steps})
-                    if board is not None:
-                        board.publish(actor, replay, learner, metrics)
             if schedule.due(actor.env_steps):
                 result = evaluator.evaluate(learner.state_dict(), learner.version, actor.env_steps)
                 history.evals.append(result)

@@ -94,6 +94,8 @@ def test_replay_schedule_follows_the_learner():
     assert (schedule.min_size, schedule.samples_per_insert) == (1000, 16.0)
     in_flight = cfg.actor.transitions_per_message * cfg.actor.max_in_flight
     assert schedule.error_window == 16.0 * in_flight * cfg.actor.num_actors
+    ratio = ["learner.train_freq=4", "learner.batch_size=64", "learner.updates_per_step=2"]
+    assert load_config(None, ratio).replay_schedule().samples_per_insert == 32.0
     warm = load_config(None, ["learner.learning_starts=0"], base="cartpole").replay_schedule()
     assert warm.min_size == 32  # never sample before one batch is in
     explicit = load_config(

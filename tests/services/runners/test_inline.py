@@ -48,6 +48,17 @@ def test_same_seed_same_curve_bit_for_bit(extra):
     assert any(not torch.equal(v, c.final_weights[k]) for k, v in a.final_weights.items())
 
 
+def test_updates_per_step_multiplies_the_learner_updates():
+    """Three updates per due env step (the replay ratio): three times the updates of the same
+    run, its train log still every 100th update, and still bit-reproducible."""
+    once = train(_cfg("learner.train_freq=2"), progress=False)
+    thrice = train(_cfg("learner.train_freq=2", "learner.updates_per_step=3"), progress=False)
+    assert once.updates > 0 and thrice.updates == 3 * once.updates
+    assert len(thrice.train) == thrice.updates // 100
+    again = train(_cfg("learner.train_freq=2", "learner.updates_per_step=3"), progress=False)
+    assert again.train == thrice.train
+
+
 @pytest.mark.slow
 def test_adfq_learns_cartpole_within_a_small_budget():
     # A random policy averages ~22 on CartPole and the untrained greedy one ~9. At 6 000 steps
