@@ -530,9 +530,9 @@ class RunConfig(_Model):
 
         ``min_size`` = ``learning_starts`` (at least one batch), ``samples_per_insert`` =
         ``batch_size x updates_per_step / train_freq``, so a distributed run makes as many
-        updates per env step as the inline trainer; ``error_window`` leaves room for every actor's in-flight
-        messages (at least Reverb's ``2 max(1, spi)`` plus one batch), so actors and learner
-        overlap instead of taking turns.
+        updates per env step as the inline trainer; ``error_window`` leaves room for every
+        actor's in-flight messages (at least Reverb's ``2 max(1, spi)`` plus one batch), so
+        actors and learner overlap instead of taking turns.
         """
         replay, learner, actor = self.replay, self.learner, self.actor
         spi = (

@@ -19,8 +19,12 @@ per-round ratios); the compile warm-up of each fast learner (its first update: u
 or more the first time, seconds once inductor's on-disk cache holds the graphs); then the ADFQ
 posterior alone against the Q-learning max over |A|.
 
+With ``--breakdown`` (CPU, one thread), also where each eager update's time goes: inside
+torch's operators or outside them (Python, numpy, the numba posterior), and how many operators
+an update runs.
+
 Run: ``.venv/bin/python bench/learner_step.py [--repeats 200] [--threads 1] [--batches 32]
-[--no-fast] [--device cuda]``.
+[--no-fast] [--device cuda] [--breakdown]``.
 """
 
 from __future__ import annotations
@@ -213,6 +217,38 @@ def _posterior(args: argparse.Namespace, clock: _Clock) -> None:
         )
 
 
+def _breakdown(args: argparse.Namespace) -> None:
+    """Where each eager update's time goes: inside torch's operators (their self time under
+    ``torch.profiler``, backward included) and outside them (Python, the TensorDict, numpy and
+    the numba posterior), with the operators per update. Wall time, as the profiler measures:
+    run it on a quiet machine; the profiler's own cost per operator is in both columns."""
+    from torch.profiler import ProfilerActivity, profile
+
+    rounds = max(20, args.repeats // 2)
+    print(f"\nwhere an eager update's wall time goes (torch.profiler, {rounds} updates each)")
+    print(f"{'network':30} {'algo':>5} {'ms':>7} {'in ops':>7} {'outside':>8} {'ops':>5}")
+    for name, (obs_dim, num_actions, overrides) in NETWORKS.items():
+        space = gym.spaces.Box(-1.0, 1.0, (obs_dim,))
+        batch = _batch(obs_dim, num_actions, 32, torch.Generator().manual_seed(0))
+        for kind in KINDS:
+            cfg = load_config(None, [f"algo.kind={kind}", *overrides])
+            core = LearnerCore(cfg, space, num_actions)
+            for _ in range(10):
+                core.update(batch)
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                t0 = time.perf_counter()
+                for _ in range(rounds):
+                    core.update(batch)
+                total = (time.perf_counter() - t0) / rounds * 1e3
+            events = prof.key_averages()
+            in_ops = sum(e.self_cpu_time_total for e in events) / rounds / 1e3
+            ops = sum(e.count for e in events if e.key.startswith("aten::")) / rounds
+            print(
+                f"{name:30} {LABELS[kind]:>5} {total:7.3f} {in_ops:7.3f} "
+                f"{max(total - in_ops, 0.0):8.3f} {ops:5.0f}"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=200, help="timed rounds")
@@ -220,6 +256,9 @@ def main() -> None:
     parser.add_argument("--batches", default="32", help="comma-separated batch sizes (default: 32)")
     parser.add_argument("--no-fast", dest="fast", action="store_false", help="skip learner.compile")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument(
+        "--breakdown", action="store_true", help="also split each update into ops and the rest"
+    )
     args = parser.parse_args()
     if args.device == "cuda" and not torch.cuda.is_available():
         sys.exit("bench/learner_step.py: --device cuda: no CUDA device is available here")
@@ -233,6 +272,8 @@ def main() -> None:
     )
     _updates(args, clock)
     _posterior(args, clock)
+    if args.breakdown and args.device == "cpu" and args.threads == 1:
+        _breakdown(args)
 
 
 if __name__ == "__main__":

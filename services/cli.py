@@ -141,7 +141,7 @@ def _run_service(
             main(run_dir, where)
     except SessionUnavailable as err:
         typer.echo(str(err), err=True)
-        raise typer.Exit(1) from err
+        raise typer.Exit(0 if err.stopped else 1) from err
 
 
 def _launch_overrides(overrides: list[str] | None, env: str | None, steps: int | None) -> list[str]:

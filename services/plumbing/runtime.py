@@ -74,7 +74,11 @@ def configure_logging(role: str, service_id: str) -> logging.Logger:
 
 class SessionUnavailable(RuntimeError):
     """A service could not open its Zenoh session: no router reachable (client mode), the
-    listen port taken, or credentials refused."""
+    listen port taken, or credentials refused; ``stopped`` when a stop signal ended the wait."""
+
+    def __init__(self, message: str, stopped: bool) -> None:
+        super().__init__(message)
+        self.stopped = stopped
 
 
 class ServiceShell:
@@ -121,13 +125,18 @@ class ServiceShell:
                     cfg.transport, cfg.name, cfg.actor.num_actors, identity(role, service_id)
                 ),
                 retry_for=retry_for,
+                give_up=self.stop.is_set,
             )
         except zenoh.ZError as err:
-            raise SessionUnavailable(
-                f"{role}/{service_id}: no Zenoh session ({endpoints.mode} mode, connect "
-                f"{endpoints.connect or 'none'}, after {retry_for:.0f} s of retries: "
-                f"transport.connect_retry_s): {err}"
-            ) from err
+            if self.stop.is_set():
+                message = f"{role}/{service_id}: stopped while waiting for its Zenoh session"
+            else:
+                message = (
+                    f"{role}/{service_id}: no Zenoh session ({endpoints.mode} mode, connect "
+                    f"{endpoints.connect or 'none'}, after {retry_for:.0f} s of retries: "
+                    f"transport.connect_retry_s): {err}"
+                )
+            raise SessionUnavailable(message, stopped=self.stop.is_set()) from err
         self._token = declare_alive(self.session, self.keys.alive(role, service_id))
         self._stats_pub = declare_publisher(self.session, self.keys.stats(role, service_id), STATS)
         self.rejects = wire.RejectCounter(self.log, what=f"{role} message")

@@ -300,6 +300,7 @@ def open_session(
     security: Security | None = None,
     config: zenoh.Config | None = None,
     retry_for: float = 0.0,
+    give_up: Callable[[], bool] | None = None,
 ) -> zenoh.Session:
     """Open a Zenoh session (arguments as `zenoh_config`, or a ready `config`).
 
@@ -316,6 +317,7 @@ def open_session(
     Args:
         security: see `Security`.
         retry_for: keep retrying a failed open for this many seconds.
+        give_up: polled between retries; stop retrying once it returns True (a stop signal).
 
     Raises:
         ValueError: bad arguments (see `zenoh_config`).
@@ -330,7 +332,7 @@ def open_session(
         try:
             return zenoh.open(config)
         except zenoh.ZError as err:
-            if time.monotonic() >= deadline:
+            if time.monotonic() >= deadline or (give_up is not None and give_up()):
                 raise
             if not told:
                 log.warning("cannot open the session yet (%s); retrying for %.0f s", err, retry_for)

@@ -1,6 +1,6 @@
 """Services on several machines start in any order: a client-mode service started before its
 router waits for it (`transport.connect_retry_s`), and one whose router never comes exits 1
-with the reason, not a traceback."""
+with the reason, not a traceback; a stop signal ends the wait at once."""
 
 from __future__ import annotations
 
@@ -92,3 +92,30 @@ def test_a_client_service_whose_router_never_comes_exits_1_with_the_reason(tmp_p
     )
     assert done.returncode == 1
     assert "transport.connect_retry_s" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_stop_signal_ends_the_wait_for_a_router_with_exit_0(tmp_path):
+    log_path = tmp_path / "replay.log"
+    with open(log_path, "wb") as log:
+        replay = subprocess.Popen(
+            cli(
+                "replay",
+                *("--run-dir", str(tmp_path / "run"), "--mode", "client"),
+                *("--connect", local_endpoint(), "--set", "transport.connect_retry_s=600"),
+            ),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    try:
+        wait_for(
+            lambda: "cannot open the session yet" in log_path.read_text(errors="replace"),
+            120,
+            "the replay to report it is waiting for its router",
+            explain=lambda: log_tail(log_path),
+        )
+        replay.send_signal(signal.SIGTERM)
+        assert replay.wait(timeout=30) == 0, log_tail(log_path)
+        assert "stopped while waiting" in log_path.read_text()
+    finally:
+        if replay.poll() is None:
+            replay.kill()
