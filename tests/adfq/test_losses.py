@@ -9,7 +9,7 @@ import gymnasium as gym
 import pytest
 import torch
 import torch.nn.functional as F
-from torchrl.objectives import DQNLoss
+from torchrl.objectives import DQNLoss, HardUpdate
 
 from adfq.config import load_config
 from adfq.core import adfq_update
@@ -172,6 +172,21 @@ def test_target_updaters():
     assert not torch.allclose(target[key], net.head.bias)
     updater.step()
     assert torch.allclose(target[key], net.head.bias)
+
+    # The same copies at the same updates as TorchRL's own HardUpdate, counter included.
+    _, net, loss, updater = _setup(extra=["learner.target_update_every=3"])
+    _, twin_net, twin_loss, _ = _setup(extra=["learner.target_update_every=3"])
+    twin = HardUpdate(twin_loss, value_network_update_interval=3)
+    mine = loss.target_value_network_params.flatten_keys(".")
+    theirs = twin_loss.target_value_network_params.flatten_keys(".")
+    for _ in range(8):
+        with torch.no_grad():
+            net.head.bias.add_(1.0)
+            twin_net.head.bias.add_(1.0)
+        updater.step()
+        twin.step()
+        assert updater.counter == twin.counter
+        assert torch.equal(mine[key], theirs[key])
 
     _, net, loss, soft = _setup(extra=["learner.target_update=soft", "learner.tau=0.25"])
     target = loss.target_value_network_params.flatten_keys(".")
