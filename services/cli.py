@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 import inspect
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -132,6 +132,15 @@ def _run_service(
     check_service_credentials(cfg, role, str(actor_id))
     if not RunDir(run_dir).has_config():
         RunDir(run_dir).write_config_once(cfg)
+    else:
+        ignored = _unsaved_changes(_load(None, [], run_dir), cfg)
+        if ignored:
+            typer.echo(
+                f"{role}: {RunDir(run_dir).config} holds this run's config and the service "
+                f"runs with it; these --set values differ from it and are not used: "
+                f"{', '.join(ignored)}",
+                err=True,
+            )
     where = Endpoints(connect=list(connect or []), listen=list(listen or []), mode=mode)
     main = importlib.import_module(f"services.{role}.service").main
     try:
@@ -142,6 +151,22 @@ def _run_service(
     except SessionUnavailable as err:
         typer.echo(str(err), err=True)
         raise typer.Exit(0 if err.stopped else 1) from err
+
+
+def _unsaved_changes(saved: Any, given: Any) -> list[str]:
+    """The dotted fields (``replay.capacity``) whose values differ between two run configs."""
+
+    def flat(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in values.items():
+            if isinstance(value, dict):
+                out.update(flat(value, f"{prefix}{key}."))
+            else:
+                out[f"{prefix}{key}"] = value
+        return out
+
+    a, b = flat(saved.model_dump()), flat(given.model_dump())
+    return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
 
 
 def _launch_overrides(overrides: list[str] | None, env: str | None, steps: int | None) -> list[str]:

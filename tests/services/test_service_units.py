@@ -208,6 +208,23 @@ def test_bad_config_exits_2_naming_the_field(tmp_path, override, message):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
+def test_a_service_names_the_set_values_its_run_folder_overrides(tmp_path):
+    """A run folder's saved config wins over a later service command's --set: said, by field."""
+    base = ["replay", "--run-dir", str(tmp_path / "r"), "--mode", "client"]
+    base += ["--connect", local_endpoint(), "--set", "transport.connect_retry_s=0"]
+
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run(cli(*base, *extra), capture_output=True, text=True, timeout=120)
+
+    first = run()
+    assert first.returncode == 1 and "not used" not in first.stderr  # no router: exits 1
+    same = run()
+    assert "not used" not in same.stderr
+    changed = run("--set", "replay.capacity=777")
+    assert "these --set values differ from it and are not used: replay.capacity" in changed.stderr
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
