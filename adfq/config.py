@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -36,6 +37,7 @@ __all__ = [
     "TlsConfig",
     "TransportConfig",
     "derive_seed",
+    "dotted_fields",
     "dump_toml",
     "format_validation_error",
     "load_config",
@@ -590,6 +592,23 @@ def preset(name: str) -> RunConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return RunConfig.model_validate(PRESETS[name])
+
+
+def dotted_fields(
+    table: dict[str, Any],
+    leaf: Callable[[dict[str, Any]], bool] = lambda _: False,
+    prefix: str = "",
+) -> dict[str, Any]:
+    """A nested table as dotted keys (``replay.capacity``); a sub-table for which ``leaf`` is
+    true stays one value."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and not leaf(value):
+            out.update(dotted_fields(value, leaf, f"{name}."))
+        else:
+            out[name] = value
+    return out
 
 
 def parse_value(text: str) -> Any:

@@ -155,17 +155,9 @@ def _run_service(
 
 def _unsaved_changes(saved: Any, given: Any) -> list[str]:
     """The dotted fields (``replay.capacity``) whose values differ between two run configs."""
+    from adfq.config import dotted_fields
 
-    def flat(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for key, value in values.items():
-            if isinstance(value, dict):
-                out.update(flat(value, f"{prefix}{key}."))
-            else:
-                out[f"{prefix}{key}"] = value
-        return out
-
-    a, b = flat(saved.model_dump()), flat(given.model_dump())
+    a, b = dotted_fields(saved.model_dump()), dotted_fields(given.model_dump())
     return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
 
 

@@ -128,7 +128,8 @@ class ServiceShell:
                 give_up=self.stop.is_set,
             )
         except zenoh.ZError as err:
-            if self.stop.is_set():
+            stopped = self.stop.is_set()
+            if stopped:
                 message = f"{role}/{service_id}: stopped while waiting for its Zenoh session"
             else:
                 message = (
@@ -136,7 +137,7 @@ class ServiceShell:
                     f"{endpoints.connect or 'none'}, after {retry_for:.0f} s of retries: "
                     f"transport.connect_retry_s): {err}"
                 )
-            raise SessionUnavailable(message, stopped=self.stop.is_set()) from err
+            raise SessionUnavailable(message, stopped=stopped) from err
         self._token = declare_alive(self.session, self.keys.alive(role, service_id))
         self._stats_pub = declare_publisher(self.session, self.keys.stats(role, service_id), STATS)
         self.rejects = wire.RejectCounter(self.log, what=f"{role} message")

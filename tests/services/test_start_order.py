@@ -8,6 +8,7 @@ import json
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -27,6 +28,16 @@ def _status(ep: str, run: str) -> dict | None:
     return json.loads(out.stdout) if out.stdout.strip() else None
 
 
+def _wait_until_waiting(log_path: Path) -> None:
+    """Until the service's log says it is waiting for its router."""
+    wait_for(
+        lambda: "cannot open the session yet" in log_path.read_text(errors="replace"),
+        120,
+        "the replay to report it is waiting for its router",
+        explain=lambda: log_tail(log_path),
+    )
+
+
 def test_a_client_service_started_before_its_router_joins_when_the_router_comes(tmp_path):
     ep, run = local_endpoint(), "late-router"
     client = ["--mode", "client", "--connect", ep, "--set", f"name={run}", *FAST]
@@ -39,12 +50,7 @@ def test_a_client_service_started_before_its_router_joins_when_the_router_comes(
         )
         router = None
         try:
-            wait_for(
-                lambda: "cannot open the session yet" in log_path.read_text(errors="replace"),
-                120,
-                "the replay to report it is waiting for its router",
-                explain=lambda: log_tail(log_path),
-            )
+            _wait_until_waiting(log_path)
             time.sleep(2.0)
             assert replay.poll() is None, log_tail(log_path)
             router = subprocess.Popen(
@@ -107,12 +113,7 @@ def test_a_stop_signal_ends_the_wait_for_a_router_with_exit_0(tmp_path):
             stderr=subprocess.STDOUT,
         )
     try:
-        wait_for(
-            lambda: "cannot open the session yet" in log_path.read_text(errors="replace"),
-            120,
-            "the replay to report it is waiting for its router",
-            explain=lambda: log_tail(log_path),
-        )
+        _wait_until_waiting(log_path)
         replay.send_signal(signal.SIGTERM)
         assert replay.wait(timeout=30) == 0, log_tail(log_path)
         assert "stopped while waiting" in log_path.read_text()

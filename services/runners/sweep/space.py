@@ -8,14 +8,19 @@ import json
 import math
 import re
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from adfq.config import RunConfig, format_validation_error, load_config, parse_value
+from adfq.config import (
+    RunConfig,
+    dotted_fields,
+    format_validation_error,
+    load_config,
+    parse_value,
+)
 
 if TYPE_CHECKING:
     pass
@@ -178,20 +183,6 @@ def parse_grid_option(text: str) -> tuple[str, list[Any]]:
     return key, parsed
 
 
-def _flatten(
-    table: dict[str, Any], leaf: Callable[[dict[str, Any]], bool], prefix: str = ""
-) -> dict[str, Any]:
-    """Dotted keys of a TOML table (``algo.noise_var = [...]`` unquoted nests as tables)."""
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and not leaf(value):
-            out.update(_flatten(value, leaf, f"{name}."))
-        else:
-            out[name] = value
-    return out
-
-
 def read_space_file(path: Path) -> tuple[dict[str, list[Any]], dict[str, TpeParam]]:
     """The ``[grid]`` and ``[tpe]`` tables of a space file.
 
@@ -210,12 +201,12 @@ def read_space_file(path: Path) -> tuple[dict[str, list[Any]], dict[str, TpePara
         raise SweepError(f"{where}: unknown section [{unknown[0]}] (use [grid] and [tpe])")
     if not all(isinstance(data.get(s, {}), dict) for s in ("grid", "tpe")):
         raise SweepError(f"{where}: [grid] and [tpe] must be tables")
-    grid = _flatten(data.get("grid", {}), lambda _: False)
+    grid = dotted_fields(data.get("grid", {}), lambda _: False)
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             raise SweepError(f"{where}: [grid] {key}: give a non-empty list of values")
     tpe: dict[str, TpeParam] = {}
-    specs = _flatten(data.get("tpe", {}), lambda t: bool(set(t) & _RANGE_KEYS))
+    specs = dotted_fields(data.get("tpe", {}), lambda t: bool(set(t) & _RANGE_KEYS))
     for key, spec in specs.items():
         if not isinstance(spec, dict):
             raise SweepError(f"{where}: [tpe] {key}: give {{low, high}} or {{choices}}")
