@@ -140,7 +140,9 @@ def test_the_evaluators_picture_reaches_the_page_and_a_bad_one_is_counted():
             image = Image.open(io.BytesIO(reply.read()))
             assert image.size[0] >= 200 and image.size == image.size[::-1]
         name, snapshot = _first_event(url + "events?run=run-f")
-        assert name == "snapshot" and snapshot["frames"][-1]["seq"] == frame["seq"]
+        seqs = [f["seq"] for f in snapshot["frames"]]
+        # the last loop of `sent` may land one more picture after its check
+        assert name == "snapshot" and frame["seq"] in seqs and seqs[-1] >= frame["seq"]
         assert snapshot["frames_rejected"] >= 1
         try:
             urllib.request.urlopen(f"{url}frames/run-f/999999.png", timeout=5)
