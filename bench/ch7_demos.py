@@ -74,7 +74,8 @@ def main() -> None:
     parser.add_argument(
         "--out",
         type=Path,
-        help="write the summary rows as JSON here (the in-run evaluations beside)",
+        help="write the summary rows as JSON here (the in-run evaluations and the training "
+        "episodes beside)",
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -93,6 +94,7 @@ def main() -> None:
         curve = args.out.with_suffix(".evals.json")
         curve.parent.mkdir(parents=True, exist_ok=True)
         curve.write_text(json.dumps(history.evals, indent=1, default=float))
+        args.out.with_suffix(".episodes.json").write_text(json.dumps(history.episodes))
     env = env_factory(cfg.env.id, cfg.env.kwargs)()
     net = build_eval_network(cfg, env.observation_space, int(env.action_space.n))
     net.load_state_dict(history.final_weights)

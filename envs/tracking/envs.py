@@ -37,6 +37,13 @@ also ``side_patch_ahead`` (metres forward of the left/right visit patches' centr
 :func:`envs.tracking.visitmap.patch_centres`).
 ``reset(options=...)`` accepts ``a2b``, ``b2t`` and ``blocked`` to override them for one episode.
 
+The last step's ``info["episode_summary"]`` describes the episode for training diagnostics (how
+often far targets are found while learning, not only in evaluation): its start (``a2b``, ``b2t``,
+means over targets, in metres; ``blocked``, 1.0 if every agent->target line of sight was blocked
+at the start), ``found`` (the fraction of targets ever observed), ``first_sight`` (the step of the
+first observation, -1 if none), ``reach`` (the farthest the agent got from its nearest initial
+belief mean, m) and ``collisions``; all floats.
+
 Occlusion of the initial pose: ``blocked=True``/``False`` requires the agent->belief and
 agent->target lines of sight to be blocked/clear. With ``blocked=None`` on a map with obstacles,
 each reset draws ``blocked = True`` with probability ``p_blocked`` (else False); the default 0.5
@@ -233,6 +240,7 @@ class TrackingEnv(gym.Env):
         self.logdet_pred = self.belief.logdet()
         self.seen = np.zeros(n, dtype=bool) if self.freeze_until_seen else np.ones(n, bool)
         self.observed = np.zeros(n, dtype=bool)
+        self._start_summary(belief_pos, target_pos)
         self.control = (0.0, 0.0)
         self.t = 0
         self.num_collisions = 0
@@ -331,6 +339,7 @@ class TrackingEnv(gym.Env):
                 self.targets[i] = self.target_model.step(self.targets[i], self._target_rng)
 
         self.observed = observable(self.agent, self.targets[:, :2], self.map)
+        self._track_summary()
         if self.freeze_until_seen:
             self.seen |= self.observed
         z = measure(self.agent, self.targets[:, :2], self._sensor_rng)
@@ -348,7 +357,42 @@ class TrackingEnv(gym.Env):
         self.history["agent"].append(self.agent.copy())
         self.history["targets"].append(self.targets[:, :2].copy())
         truncated = self.t >= self.episode_len
-        return self._observation(scan), reward, False, truncated, self._info(collision)
+        info = self._info(collision)
+        if truncated:
+            info["episode_summary"] = self.episode_summary()
+        return self._observation(scan), reward, False, truncated, info
+
+    def _start_summary(self, belief_pos: np.ndarray, target_pos: np.ndarray) -> None:
+        """Keep what ``episode_summary`` reports of the episode's start; beliefs/targets [N, 2]."""
+        gm = self.map
+        assert gm is not None
+        self._belief0 = np.array(belief_pos, dtype=float).reshape(-1, 2)
+        self._start = {
+            "a2b": float(np.hypot(*(self._belief0 - self.agent[:2]).T).mean()),
+            "b2t": float(np.hypot(*(np.asarray(target_pos) - self._belief0).T).mean()),
+            "blocked": float(not gm.line_of_sight(self.agent[:2], np.asarray(target_pos)).any()),
+        }
+        self._ever_observed = np.zeros(self.num_targets, dtype=bool)
+        self._first_sight = -1
+        self._reach = 0.0
+
+    def _track_summary(self) -> None:
+        """Update the summary's running figures after the agent moved and looked (step t+1)."""
+        if self._first_sight < 0 and self.observed.any():
+            self._first_sight = self.t + 1
+        self._ever_observed |= self.observed
+        away = np.hypot(*(self._belief0 - self.agent[:2]).T).min()
+        self._reach = max(self._reach, float(away))
+
+    def episode_summary(self) -> dict[str, float]:
+        """The episode so far, as the last step's ``info["episode_summary"]`` reports it."""
+        return {
+            **self._start,
+            "found": float(self._ever_observed.mean()),
+            "first_sight": float(self._first_sight),
+            "reach": self._reach,
+            "collisions": float(self.num_collisions),
+        }
 
     def _reward(self, logdet_post: np.ndarray, collision: bool, scan: RayScan) -> float:
         if self.reward_kind == "ch7":

@@ -194,14 +194,14 @@ class ActorCore:
         lists (the tensors are made once per TensorDict, in ``_rows``)."""
         obs = self._obs
         chosen = self._choose(obs)
-        next_obs, reward, term, trunc, self._obs = vector.step(self.envs, chosen)
+        next_obs, reward, term, trunc, self._obs, summaries = vector.step(self.envs, chosen)
         actions, rewards = chosen.tolist(), reward.tolist()
         terms, truncs = term.tolist(), trunc.tolist()
         for i in range(self.num_envs):
             self._ep_return[i] += rewards[i]
             self._ep_length[i] += 1
             if terms[i] or truncs[i]:
-                self._end_episode(i, truncated=truncs[i] and not terms[i])
+                self._end_episode(i, truncs[i] and not terms[i], summaries.get(i))
         self.env_steps += self.num_envs
         if self._window is not None:
             return self._window.push(obs, actions, rewards, next_obs, terms, truncs, self.version)
@@ -220,19 +220,20 @@ class ActorCore:
         build = transition_columns if self.network == "numpy" else transition_rows
         return build(*columns)
 
-    def _end_episode(self, i: int, truncated: bool) -> None:
+    def _end_episode(self, i: int, truncated: bool, summary: dict | None) -> None:
         self.episodes += 1
         self.recent_returns.append(self._ep_return[i])
-        self._finished.append(
-            {
-                "env": i,
-                "return": self._ep_return[i],
-                "length": self._ep_length[i],
-                "truncated": truncated,
-                "env_steps": self.env_steps + self.num_envs,
-                "version": self.version,
-            }
-        )
+        record = {
+            "env": i,
+            "return": self._ep_return[i],
+            "length": self._ep_length[i],
+            "truncated": truncated,
+            "env_steps": self.env_steps + self.num_envs,
+            "version": self.version,
+        }
+        if summary is not None:
+            record["summary"] = summary
+        self._finished.append(record)
         self._ep_return[i] = 0.0
         self._ep_length[i] = 0
 
@@ -266,7 +267,8 @@ class ActorCore:
         self.envs.close()
 
     def pop_episodes(self) -> list[dict[str, Any]]:
-        """Episodes finished since the last call: env, return, length, truncated, version."""
+        """Episodes finished since the last call: env, return, length, truncated, version, and
+        ``summary`` where the env describes its episodes (``vector.SUMMARY_KEY``)."""
         out, self._finished = self._finished, []
         return out
 

@@ -18,9 +18,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 
-__all__ = ["ASYNC_CONTEXT", "VectorKind", "make_vector_env", "reset", "step"]
+__all__ = ["ASYNC_CONTEXT", "SUMMARY_KEY", "VectorKind", "make_vector_env", "reset", "step"]
 
 VectorKind = Literal["sync", "async"]
+
+SUMMARY_KEY = "episode_summary"
+"""The info key under which an env describes an episode on its last step (a flat dict of
+numbers); an actor adds it to that episode's record."""
 
 ASYNC_CONTEXT = "forkserver"
 """How async workers start: not ``fork``, which would copy the actor's Zenoh and torch threads'
@@ -58,7 +62,7 @@ def reset(vec: VectorEnv, seeds: Sequence[int]) -> np.ndarray:
 
 def step(
     vec: VectorEnv, actions: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[int, dict]]:
     """Act once in every env.
 
     Args:
@@ -66,21 +70,36 @@ def step(
         actions: [E] int.
 
     Returns:
-        ``(next_obs, reward, terminated, truncated, obs)``: next_obs [E, *obs] holds the real
-        last observation of an env whose episode ended; obs [E, *obs] is what each env shows
-        now (the reset observation there); reward [E] float64; terminated, truncated [E] bool.
-        Both are copies of the vector env's buffer in the wire dtype (uint8 kept, the rest
+        ``(next_obs, reward, terminated, truncated, obs, summaries)``: next_obs [E, *obs] holds
+        the real last observation of an env whose episode ended; obs [E, *obs] is what each env
+        shows now (the reset observation there); reward [E] float64; terminated, truncated [E]
+        bool. Both are copies of the vector env's buffer in the wire dtype (uint8 kept, the rest
         float32), and one array when no episode ended (neither is written to afterwards).
+        summaries maps an env whose episode ended to its last step's
+        ``info["episode_summary"]`` (floats), for envs that give one.
     """
     obs, reward, terminated, truncated, info = vec.step(actions)
     now = _wire(obs, copy=True)
     ended = np.flatnonzero(np.logical_or(terminated, truncated))
     if len(ended) == 0:
-        return now, reward, terminated, truncated, now
+        return now, reward, terminated, truncated, now, {}
     next_obs = now.copy()
     for i in ended:
         next_obs[i] = info["final_obs"][i]
-    return next_obs, reward, terminated, truncated, now
+    return next_obs, reward, terminated, truncated, now, _summaries(info, ended)
+
+
+def _summaries(info: dict, ended: np.ndarray) -> dict[int, dict]:
+    """Each ended env's ``episode_summary`` from the vector env's stacked ``final_info``."""
+    final = info.get("final_info", {})
+    stacked, has = final.get(SUMMARY_KEY), final.get("_" + SUMMARY_KEY)
+    if stacked is None or has is None:
+        return {}
+    return {
+        int(i): {key: float(column[i]) for key, column in stacked.items() if key[0] != "_"}
+        for i in ended
+        if has[i]
+    }
 
 
 def _wire(obs: np.ndarray, copy: bool) -> np.ndarray:

@@ -211,3 +211,47 @@ def test_training_starts_are_half_occluded(cls):
     assert kinds.count("blocked") < 10
     with pytest.raises(ValueError, match="p_blocked"):
         cls(p_blocked=1.5)
+
+
+@pytest.mark.parametrize("blocked", [True, False])
+def test_the_last_step_summarises_the_episode(blocked):
+    """``info["episode_summary"]`` on the last step only: the start as drawn, whether and when
+    the target was first observed (from the per-step flags), reach and collisions."""
+    env = TargetTrackingV1Env(
+        map_name="train", a2b=(15, 20), b2t=(0, 3), blocked=blocked, episode_len=40
+    )
+    env.reset(seed=3)
+    belief0, target0 = env.belief.mean[0, :2].copy(), env.targets[0, :2].copy()
+    agent0 = env.agent[:2].copy()
+    actions = np.random.default_rng(3).integers(env.action_space.n, size=40)
+    flags, farthest = [], 0.0
+    for t, a in enumerate(actions):
+        _, _, _, truncated, info = env.step(int(a))
+        flags.append(bool(info["observed"][0]))
+        farthest = max(farthest, float(np.linalg.norm(env.agent[:2] - belief0)))
+        assert ("episode_summary" in info) == (t == 39) == truncated
+    summary = info["episode_summary"]
+    assert set(summary) == {"a2b", "b2t", "blocked", "found", "first_sight", "reach", "collisions"}
+    assert all(isinstance(v, float) for v in summary.values())
+    assert 15 <= summary["a2b"] <= 20 and summary["b2t"] <= 3
+    assert summary["a2b"] == pytest.approx(np.linalg.norm(belief0 - agent0), abs=1e-9)
+    assert summary["b2t"] == pytest.approx(np.linalg.norm(target0 - belief0), abs=1e-9)
+    assert summary["blocked"] == float(blocked)
+    assert summary["found"] == float(any(flags))
+    assert summary["first_sight"] == (flags.index(True) + 1 if any(flags) else -1)
+    assert summary["reach"] == pytest.approx(max(farthest, summary["a2b"]), abs=1e-9)
+    assert summary["collisions"] == info["num_collisions"]
+
+
+def test_a_target_in_front_is_found_on_the_first_step():
+    env = TargetTrackingV1Env(map_name="empty", a2b=(3, 4), b2t=(0, 0.5), blocked=False)
+    for seed in range(20):  # a start with the belief and target in the sensor's view
+        env.reset(seed=seed)
+        _, _, _, _, info = env.step(11)  # spin in place
+        if info["observed"][0]:
+            break
+    env.episode_len = env.t + 1
+    _, _, _, _, info = env.step(11)
+    summary = info["episode_summary"]
+    assert summary["found"] == 1.0 and summary["first_sight"] <= env.t
+    assert summary["blocked"] == 0.0 and summary["collisions"] == 0.0

@@ -58,7 +58,7 @@ def test_vector_step_gives_the_transitions_of_envs_stepped_one_by_one(env_id):
     obs = vector.reset(vec, seeds)
     rows = []
     for step_actions in actions:
-        next_obs, reward, term, trunc, now = vector.step(vec, step_actions)
+        next_obs, reward, term, trunc, now, _ = vector.step(vec, step_actions)
         for i in range(len(seeds)):
             rows.append(
                 (obs[i], int(step_actions[i]), float(reward[i]), next_obs[i], term[i], trunc[i])
@@ -133,3 +133,38 @@ def test_async_pool_runs_in_worker_processes_and_gives_the_sync_transitions():
 def test_a_bad_vector_kind_names_the_field():
     with pytest.raises(ValueError, match="env.vector"):
         load_config(None, ["env.vector=fast"])
+
+
+@pytest.mark.parametrize("kind", ["sync", pytest.param("async", marks=pytest.mark.slow)])
+def test_an_episode_record_carries_the_envs_own_summary(kind):
+    """A tracking env's last-step ``episode_summary`` reaches the actor's episode record, for
+    the env it came from (the same as the env played alone with the same actions)."""
+    cfg = load_config(
+        None,
+        [
+            "env.id=adfq/TargetTracking-v1",
+            "env.num_envs=2",
+            "env.kwargs={episode_len = 4}",
+            f"env.vector={kind}",
+            "net.hidden=[16]",
+            "actor.transitions_per_message=1000",
+        ],
+    )
+    actor = ActorCore(cfg, 1, incarnation=0)
+    data = _stream(actor, 9)
+    episodes = actor.pop_episodes()
+    actor.close()
+    seeds = [derive_seed(cfg.seed, "env", 1, i) for i in range(2)]
+    actions = data["action"].view(-1, 2).numpy()
+    singles = [envs.env_factory(cfg.env.id, cfg.env.kwargs)() for _ in seeds]
+    for env, seed in zip(singles, seeds, strict=True):
+        env.reset(seed=seed)
+    want = []
+    for step_actions in actions:
+        for i, env in enumerate(singles):
+            *_, truncated, info = env.step(int(step_actions[i]))
+            if truncated:
+                want.append((i, info["episode_summary"]))
+                env.reset()
+    assert len(episodes) == len(want) == 4
+    assert [(e["env"], e["summary"]) for e in episodes] == want

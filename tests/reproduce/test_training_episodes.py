@@ -1,0 +1,66 @@
+"""``bench/ch7_training_episodes.py`` on a real recording: training episodes' summaries, as an
+actor records them, become the found-by-band table and its plot."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from services.plumbing.recording import Recorder
+
+PROBE = Path(__file__).resolve().parents[2] / "bench" / "ch7_training_episodes.py"
+
+
+def _summary(b2t: float, found: bool, blocked: bool = False) -> dict[str, float]:
+    return {
+        "a2b": 8.0,
+        "b2t": b2t,
+        "blocked": float(blocked),
+        "found": float(found),
+        "first_sight": 12.0 if found else -1.0,
+        "reach": 30.0 if found else 14.0,
+        "collisions": 0.0,
+    }
+
+
+def test_found_fractions_per_band_and_quarter_from_a_recording(tmp_path):
+    recorder = Recorder(tmp_path / "recordings", "run-t", prefix="actor-0")
+    rng = np.random.default_rng(0)
+    # Near targets are always found; far ones only in the second half of training.
+    for n in range(80):
+        steps = (n + 1) * 100
+        far = n % 2 == 1
+        found = (not far) or steps >= 4000
+        record = {
+            "env": 0,
+            "return": -1.0,
+            "length": 100,
+            "truncated": True,
+            "env_steps": steps,
+            "version": n,
+        }
+        record["summary"] = _summary(rng.uniform(15, 20) if far else rng.uniform(0, 5), found)
+        recorder.episode({"actor": "0", **record})
+    recorder.episode({"actor": "0", "env": 0, "return": 1.0, "length": 3, "env_steps": 9000})
+    recorder.close()
+    png, table = tmp_path / "found.png", tmp_path / "found.json"
+    argv = [sys.executable, str(PROBE), "--run-dir", str(tmp_path)]
+    done = subprocess.run(
+        [*argv, "--png", str(png), "--json", str(table)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    verdict = json.loads(table.read_text())
+    assert verdict["episodes"] == 80  # the record without a summary is left out
+    near, far = verdict["found"]["b2t 0-5 m, clear"], verdict["found"]["b2t 15-20 m, clear"]
+    assert [c["found"] for c in near] == [1.0] * 4 and [c["episodes"] for c in near] == [10] * 4
+    assert [c["found"] for c in far] == [0.0, 0.0, 1.0, 1.0]
+    assert all(c["episodes"] == 0 for c in verdict["found"]["b2t 15-20 m, blocked"])
+    assert "found: 21" in done.stdout and "not found: 19" in done.stdout
+    assert png.stat().st_size > 10_000
