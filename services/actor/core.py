@@ -118,6 +118,7 @@ class ActorCore:
         self.env_steps = 0
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
+        self.recent_found: deque[float] = deque(maxlen=100)
         self._finished: list[dict[str, Any]] = []
         self._pending: list[_Step] = []
         self._pending_count = 0
@@ -233,6 +234,8 @@ class ActorCore:
         }
         if summary is not None:
             record["summary"] = summary
+            if "found" in summary:
+                self.recent_found.append(summary["found"])
         self._finished.append(record)
         self._ep_return[i] = 0.0
         self._ep_length[i] = 0
@@ -290,6 +293,7 @@ class ActorCore:
             "epsilon": self.policy.epsilon(self.global_step),
             "return_mean_100": float(np.mean(returns)) if returns else None,
             "last_return": returns[-1] if returns else None,
+            "found_mean_100": float(np.mean(self.recent_found)) if self.recent_found else None,
         }
 
 

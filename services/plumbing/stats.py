@@ -55,6 +55,8 @@ class ActorStats(ServiceStats):
     epsilon: float | None = None
     return_mean_100: float | None = None
     last_return: float | None = None
+    found_mean_100: float | None = None
+    """Of its last 100 training episodes, the fraction of targets found (envs that report it)."""
     waiting_for: str | None = None
     swaps: int = 0
     future_versions_refused: int = 0

@@ -51,10 +51,11 @@ def cells(stats: ServiceStats, learner_version: int | None = None) -> tuple[str,
             if learner_version is not None and stats.version is not None
             else None
         )
+        found = "" if stats.found_mean_100 is None else f"found(100) {fmt(stats.found_mean_100)}  "
         return (
             f"{fmt(stats.steps_per_s)} steps/s",
             f"version {fmt(stats.version)} ({fmt(behind)} behind)  "
-            f"return(100) {fmt(stats.return_mean_100)}  in flight "
+            f"return(100) {fmt(stats.return_mean_100)}  {found}in flight "
             f"{fmt(stats.in_flight)}  waited {fmt(stats.waited_s)} s",
         )
     if isinstance(stats, ReplayStats):

@@ -65,6 +65,7 @@ class Chart:
 
 STAT_CHARTS = (
     Chart("returns", "episode return per actor (mean of its last 100)", "time", "return"),
+    Chart("found", "training targets found per actor (mean of its last 100)", "time", "fraction"),
     Chart("actor_rate", "env steps/s per actor", "time", "steps/s"),
     Chart("replay_rate", "replay inserts and samples per s", "time", "transitions/s"),
     Chart("learner_rate", "learner updates/s", "time", "updates/s"),
@@ -79,6 +80,7 @@ STAT_CHARTS = (
 
 STAT_SERIES = (
     ("actor", "return_mean_100", "returns", "actor {id}"),
+    ("actor", "found_mean_100", "found", "actor {id}"),
     ("actor", "steps_per_s", "actor_rate", "actor {id}"),
     ("replay", "insert_per_s", "replay_rate", "inserts/s"),
     ("replay", "sample_per_s", "replay_rate", "samples/s"),

@@ -138,6 +138,15 @@ def learning_panels(protocol: str | None) -> list[Panel]:
                     for label, legend in TRACKING_SETS
                 ),
             ),
+            Panel(
+                "training_found",
+                "training",
+                "Training episodes that found their target (each actor's last 100)",
+                "% of episodes",
+                "time",
+                (Line("found", scale=100.0),),
+                (0.0, 100.0),
+            ),
             returns,
         ]
     if protocol == "standup":

@@ -112,6 +112,7 @@ def test_actor_transitions_are_those_of_its_envs_stepped_one_by_one():
     _assert_same_rows(got, want)
     ends = data["next", "done"].sum().item()
     assert ends >= 3 and len(actor.pop_episodes()) == ends
+    assert actor.stats()["found_mean_100"] is None  # CartPole describes no target
     actor.close()
 
 
@@ -153,6 +154,7 @@ def test_an_episode_record_carries_the_envs_own_summary(kind):
     actor = ActorCore(cfg, 1, incarnation=0)
     data = _stream(actor, 9)
     episodes = actor.pop_episodes()
+    found_mean = actor.stats()["found_mean_100"]
     actor.close()
     seeds = [derive_seed(cfg.seed, "env", 1, i) for i in range(2)]
     actions = data["action"].view(-1, 2).numpy()
@@ -168,3 +170,4 @@ def test_an_episode_record_carries_the_envs_own_summary(kind):
                 env.reset()
     assert len(episodes) == len(want) == 4
     assert [(e["env"], e["summary"]) for e in episodes] == want
+    assert found_mean == pytest.approx(np.mean([w[1]["found"] for w in want]))

@@ -55,6 +55,8 @@ def test_rows_and_monitor_series_come_from_the_models():
         "12.5 steps/s",
         "version 3 (2 behind)  return(100) -  in flight 1  waited - s",
     )
+    tracking = parse_stats("actor", {"version": 3, "found_mean_100": 0.25})
+    assert "return(100) -  found(100) 0.25  in flight" in cells(tracking, 3)[1]
     model = RunModel("r", 100)
     assert model.add_stats("replay", "0", 1_000, {"inserted": 40, "insert_per_s": 8.0})
     assert model.env_steps == 40 and model.series("replay_rate")["inserts/s"][1] == [8.0]

@@ -205,7 +205,8 @@ def _check_grouped_panels_and_episode(driver) -> None:
     )
     assert any("thesis ATTN 96 %" in row for row in legend), legend
     assert not any("SD" in row for row in legend), "the bands' edges are listed in the legend"
-    for panel, group in (("loss", "training"), ("q_sigma", "training"), ("steps", "health")):
+    shown = (("loss", "training"), ("q_sigma", "training"), ("training_found", "training"))
+    for panel, group in (*shown, ("steps", "health")):
         wait_for(lambda p=panel: int(_panel(driver, p)["points"]) > 0, 30, f"points on {panel}")
         assert _panel(driver, panel)["group"] == group
     assert not _js(driver, "document.getElementById('raw').open")
