@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import configparser
 import json
+import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -175,3 +177,25 @@ def test_router_unit_command_serves_and_stops_on_sigterm(tmp_path):
 def test_venv_bootstrap_script_is_valid_bash():
     done = subprocess.run(["bash", "-n", str(DEPLOY / "venv-run")], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.slow
+def test_two_commands_started_together_install_the_venv_once(tmp_path):
+    """After a change to pyproject.toml, `launch` and `dashboard` started at once: one installs,
+    the other waits for it under the lock and runs (both used to install, and one failed)."""
+    (tmp_path / "deploy").mkdir()
+    shutil.copy(DEPLOY / "venv-run", tmp_path / "deploy" / "venv-run")
+    (tmp_path / "probe").mkdir()
+    (tmp_path / "probe" / "__init__.py").write_text("NAME = 'probe'\n")
+    (tmp_path / "pyproject.toml").write_text(
+        '[build-system]\nrequires = ["setuptools>=61"]\nbuild-backend = "setuptools.build_meta"\n'
+        '[project]\nname = "probe"\nversion = "0"\n'
+        "[project.optional-dependencies]\ndev = []\n"
+        '[tool.setuptools]\npackages = ["probe"]\n'
+    )
+    env = {**os.environ, "ADFQ_VENV": str(tmp_path / "venv")}
+    argv = ["bash", str(tmp_path / "deploy" / "venv-run"), "python", "-c", "import probe"]
+    procs = [subprocess.Popen(argv, env=env, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=400)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert sum(out.count("installing") for out in outs) == 1, outs
