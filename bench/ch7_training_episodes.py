@@ -30,13 +30,16 @@ QUARTERS = 4
 
 
 def run_episodes(run_dir: Path) -> list[dict]:
-    """The summarised training episodes an actor recorded in ``run_dir/recordings``."""
+    """The summarised training episodes the actors recorded in ``run_dir/recordings``, each
+    ``env_steps`` made the run's (its actor's steps times the number of actors, as an actor
+    estimates the run's steps for its schedules)."""
     episodes = []
     for path in recording_files(run_dir / "recordings", "actor"):
         for _, _, record in read_messages(path, {EPISODES_TOPIC}):
             if "summary" in record:
                 episodes.append(record)
-    return episodes
+    actors = len({e.get("actor") for e in episodes}) or 1
+    return [{**e, "env_steps": e["env_steps"] * actors} for e in episodes]
 
 
 def columns(episodes: list[dict]) -> dict[str, np.ndarray]:
@@ -146,7 +149,9 @@ def main() -> None:
     console.print(reach)
     if args.json is not None:
         found = {label: [{"found": f, "episodes": n} for f, n in cells] for label, cells in rows}
-        args.json.write_text(json.dumps({"episodes": len(episodes), "found": found}, indent=1))
+        quarters = [[q * edge / QUARTERS, (q + 1) * edge / QUARTERS] for q in range(QUARTERS)]
+        verdict = {"episodes": len(episodes), "quarters": quarters, "found": found}
+        args.json.write_text(json.dumps(verdict, indent=1))
     plot(cols, png)
     console.print(f"plot: {png}")
 

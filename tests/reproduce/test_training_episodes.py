@@ -28,25 +28,29 @@ def _summary(b2t: float, found: bool, blocked: bool = False) -> dict[str, float]
 
 
 def test_found_fractions_per_band_and_quarter_from_a_recording(tmp_path):
-    recorder = Recorder(tmp_path / "recordings", "run-t", prefix="actor-0")
+    """Two actors' recordings; the table's quarters are of the run's steps (each actor records
+    its own, half of them)."""
+    recorders = [Recorder(tmp_path / "recordings", "run-t", prefix=f"actor-{i}") for i in (0, 1)]
     rng = np.random.default_rng(0)
     # Near targets are always found; far ones only in the second half of training.
     for n in range(80):
-        steps = (n + 1) * 100
-        far = n % 2 == 1
-        found = (not far) or steps >= 4000
+        run_steps = (n + 1) * 100
+        far = (n // 2) % 2 == 1
+        found = (not far) or run_steps >= 4000
         record = {
+            "actor": str(n % 2),
             "env": 0,
             "return": -1.0,
             "length": 100,
             "truncated": True,
-            "env_steps": steps,
+            "env_steps": run_steps // 2,
             "version": n,
         }
         record["summary"] = _summary(rng.uniform(15, 20) if far else rng.uniform(0, 5), found)
-        recorder.episode({"actor": "0", **record})
-    recorder.episode({"actor": "0", "env": 0, "return": 1.0, "length": 3, "env_steps": 9000})
-    recorder.close()
+        recorders[n % 2].episode(record)
+    recorders[0].episode({"actor": "0", "env": 0, "return": 1.0, "length": 3, "env_steps": 9000})
+    for recorder in recorders:
+        recorder.close()
     png, table = tmp_path / "found.png", tmp_path / "found.json"
     argv = [sys.executable, str(PROBE), "--run-dir", str(tmp_path)]
     done = subprocess.run(
@@ -58,6 +62,7 @@ def test_found_fractions_per_band_and_quarter_from_a_recording(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     verdict = json.loads(table.read_text())
     assert verdict["episodes"] == 80  # the record without a summary is left out
+    assert verdict["quarters"][-1] == [6000.0, 8000.0]  # the run's steps, not one actor's
     near, far = verdict["found"]["b2t 0-5 m, clear"], verdict["found"]["b2t 15-20 m, clear"]
     assert [c["found"] for c in near] == [1.0] * 4 and [c["episodes"] for c in near] == [10] * 4
     assert [c["found"] for c in far] == [0.0, 0.0, 1.0, 1.0]
