@@ -138,15 +138,6 @@ def learning_panels(protocol: str | None) -> list[Panel]:
                     for label, legend in TRACKING_SETS
                 ),
             ),
-            Panel(
-                "training_found",
-                "training",
-                "Training episodes that found their target (each actor's last 100)",
-                "% of episodes",
-                "time",
-                (Line("found", scale=100.0),),
-                (0.0, 100.0),
-            ),
             returns,
         ]
     if protocol == "standup":
@@ -195,6 +186,26 @@ TRAINING_PANELS = (
     ),
 )
 """Return per actor, loss, and the Q-beliefs' mean and spread, over time."""
+TRACKING_TRAINING_PANELS = (
+    Panel(
+        "training_found",
+        "training",
+        "Training episodes that found their target (each actor's last 100)",
+        "% of episodes",
+        "time",
+        (Line("found", scale=100.0),),
+        (0.0, 100.0),
+    ),
+)
+"""What tracking runs add to "How is training going?": how often exploration finds a target."""
+
+
+def training_panels(protocol: str | None) -> list[Panel]:
+    """The "How is training going?" panels of a protocol."""
+    extra = TRACKING_TRAINING_PANELS if protocol == "tracking" else ()
+    return [*TRAINING_PANELS, *extra]
+
+
 HEALTH_PANELS = (
     _over_time("steps", "health", "Env steps/s per actor", "steps/s", Line("actor_rate")),
     _over_time(
@@ -222,9 +233,10 @@ def protocol_of(model: RunModel) -> str | None:
 
 def panels_json(model: RunModel) -> dict[str, Any]:
     """The page's layout for a run: groups and their panels, JSON-ready."""
-    panels = [*learning_panels(protocol_of(model)), *TRAINING_PANELS, *HEALTH_PANELS]
+    protocol = protocol_of(model)
+    panels = [*learning_panels(protocol), *training_panels(protocol), *HEALTH_PANELS]
     return {
-        "protocol": protocol_of(model),
+        "protocol": protocol,
         "groups": [{"id": g, "title": t} for g, t in GROUPS],
         "panels": [asdict(p) for p in panels],
     }
