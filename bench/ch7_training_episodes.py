@@ -58,20 +58,30 @@ def quarter_of(steps: np.ndarray) -> np.ndarray:
     return np.minimum((steps / edge * QUARTERS).astype(int), QUARTERS - 1)
 
 
+def by_quarter(cols: dict[str, np.ndarray], keep: np.ndarray) -> list[tuple[float, int]]:
+    """[(found fraction, episodes)] per quarter of training, of the episodes ``keep`` [N]."""
+    quarter = quarter_of(cols["env_steps"])
+    cells = []
+    for q in range(QUARTERS):
+        sel = keep & (quarter == q)
+        n = int(sel.sum())
+        cells.append((float(cols["found"][sel].mean()) if n else float("nan"), n))
+    return cells
+
+
+def in_band(cols: dict[str, np.ndarray], lo: float, hi: float) -> np.ndarray:
+    """[N] whether each episode's b2t is in [lo, hi)."""
+    return (cols["b2t"] >= lo) & (cols["b2t"] < hi)
+
+
 def found_table(cols: dict[str, np.ndarray]) -> list[tuple[str, list[tuple[float, int]]]]:
     """Rows (label, [(found fraction, episodes) per quarter]) by b2t band and start."""
-    quarter = quarter_of(cols["env_steps"])
     rows = []
     for lo, hi in BANDS:
         for blocked in (0.0, 1.0):
-            keep = (cols["b2t"] >= lo) & (cols["b2t"] < hi) & (cols["blocked"] == blocked)
-            cells = []
-            for q in range(QUARTERS):
-                sel = keep & (quarter == q)
-                n = int(sel.sum())
-                cells.append((float(cols["found"][sel].mean()) if n else float("nan"), n))
+            keep = in_band(cols, lo, hi) & (cols["blocked"] == blocked)
             start = "blocked" if blocked else "clear"
-            rows.append((f"b2t {lo:.0f}-{hi:.0f} m, {start}", cells))
+            rows.append((f"b2t {lo:.0f}-{hi:.0f} m, {start}", by_quarter(cols, keep)))
     return rows
 
 
@@ -82,16 +92,11 @@ def plot(cols: dict[str, np.ndarray], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    quarter = quarter_of(cols["env_steps"])
     edge = cols["env_steps"].max()
     x = (np.arange(QUARTERS) + 0.5) * edge / QUARTERS
     fig, ax = plt.subplots(figsize=(6, 3.6))
     for lo, hi in BANDS:
-        band = (cols["b2t"] >= lo) & (cols["b2t"] < hi)
-        y = [
-            cols["found"][band & (quarter == q)].mean() if (band & (quarter == q)).any() else np.nan
-            for q in range(QUARTERS)
-        ]
+        y = [f for f, _ in by_quarter(cols, in_band(cols, lo, hi))]
         ax.plot(x, y, marker="o", label=f"b2t {lo:.0f}-{hi:.0f} m")
     ax.set(xlabel="env steps", ylabel="training episodes that found the target", ylim=(0, 1))
     ax.legend(fontsize=8)

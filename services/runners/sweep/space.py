@@ -9,7 +9,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -21,10 +21,6 @@ from adfq.config import (
     load_config,
     parse_value,
 )
-
-if TYPE_CHECKING:
-    pass
-
 
 SWEEP_BASE_SEED = 7
 """Root of the sweep's evaluation seeds (final tables: 0; the 3-seed confirmation: another)."""
@@ -201,7 +197,7 @@ def read_space_file(path: Path) -> tuple[dict[str, list[Any]], dict[str, TpePara
         raise SweepError(f"{where}: unknown section [{unknown[0]}] (use [grid] and [tpe])")
     if not all(isinstance(data.get(s, {}), dict) for s in ("grid", "tpe")):
         raise SweepError(f"{where}: [grid] and [tpe] must be tables")
-    grid = dotted_fields(data.get("grid", {}), lambda _: False)
+    grid = dotted_fields(data.get("grid", {}))
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             raise SweepError(f"{where}: [grid] {key}: give a non-empty list of values")
