@@ -116,10 +116,15 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the found table here")
     args = parser.parse_args()
     if args.run_dir is not None:
+        if not (args.run_dir / "recordings").is_dir():
+            raise SystemExit(f"--run-dir {args.run_dir}: no recordings/ folder (not a run folder?)")
         episodes = run_episodes(args.run_dir)
         png = args.png or args.run_dir / "training-episodes.png"
     else:
-        episodes = json.loads(args.episodes.read_text())
+        try:
+            episodes = json.loads(args.episodes.read_text())
+        except (OSError, ValueError) as err:
+            raise SystemExit(f"--episodes {args.episodes}: {err}") from None
         episodes = [e for e in episodes if "summary" in e]
         png = args.png or args.episodes.with_suffix(".png")
     cols = columns(episodes)

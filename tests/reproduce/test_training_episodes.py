@@ -69,3 +69,12 @@ def test_found_fractions_per_band_and_quarter_from_a_recording(tmp_path):
     assert all(c["episodes"] == 0 for c in verdict["found"]["b2t 15-20 m, blocked"])
     assert "found: 21" in done.stdout and "not found: 19" in done.stdout
     assert png.stat().st_size > 10_000
+
+
+def test_a_folder_without_recordings_or_a_missing_file_is_one_line(tmp_path):
+    for option, path in (("--run-dir", tmp_path), ("--episodes", tmp_path / "none.json")):
+        done = subprocess.run(
+            [sys.executable, str(PROBE), option, str(path)], capture_output=True, text=True
+        )
+        assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+        assert done.stderr.startswith(option) and len(done.stderr.strip().splitlines()) == 1
