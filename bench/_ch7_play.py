@@ -30,10 +30,13 @@ def play(
     console: Console,
     out: Path | None = None,
     args: Any = None,
+    *,
+    env_kwargs: dict[str, Any],
 ) -> list[dict[str, Any]]:
-    """Play `methods` on `sets` of ``adfq/ATTN-v0``, print one row per method and set, and write
-    the rows (with `args`) as JSON to `out` when given; returns the summary rows."""
-    rows = summarize(evaluate(methods, sets, "adfq/ATTN-v0"))
+    """Play `methods` on `sets` of ``adfq/ATTN-v0`` built with the run's `env_kwargs` under each
+    set's own, print one row per method and set, and write the rows (with `args`) as JSON to
+    `out` when given; returns the summary rows."""
+    rows = summarize(evaluate(methods, sets, "adfq/ATTN-v0", base_kwargs=env_kwargs))
     table = Table(title=title)
     for column in ("method", "set", "discovery", "collisions", "J_bar"):
         table.add_column(column, justify="right")

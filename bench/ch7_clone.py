@@ -145,7 +145,7 @@ def main() -> None:
     methods = {"clone": NetworkPolicy(net, 0.05, 0), args.teacher: _teacher(args)}
     sets = ch7_sets(args.eval_episodes, args.base_seed)
     title = f"{args.teacher} clone, {args.eval_episodes} episodes per set"
-    play(methods, sets, title, console, args.out, args)
+    play(methods, sets, title, console, args.out, args, env_kwargs=cfg.env.kwargs)
 
 
 TEACHERS = (*PACKAGE_TEACHERS, "sweep")

@@ -100,7 +100,15 @@ def main() -> None:
     net.load_state_dict(history.final_weights)
     title = f"{args.demos} demonstrations, {args.set or 'preset'}, seed {args.seed}"
     sets = ch7_sets(args.eval_episodes, args.base_seed)
-    play({"adfq": NetworkPolicy(net, 0.05, 0)}, sets, title, console, args.out, args)
+    play(
+        {"adfq": NetworkPolicy(net, 0.05, 0)},
+        sets,
+        title,
+        console,
+        args.out,
+        args,
+        env_kwargs=cfg.env.kwargs,
+    )
 
 
 if __name__ == "__main__":

@@ -79,7 +79,15 @@ def main() -> None:
     net = QValues(model).eval()
     title = f"SB3 DQN, MLP {args.hidden}, {args.steps} steps, seed {args.seed}"
     sets = ch7_sets(args.eval_episodes, args.base_seed)
-    play({"sb3-dqn": NetworkPolicy(net, 0.05, 0)}, sets, title, console, args.out, args)
+    play(
+        {"sb3-dqn": NetworkPolicy(net, 0.05, 0)},
+        sets,
+        title,
+        console,
+        args.out,
+        args,
+        env_kwargs=cfg.env.kwargs,
+    )
 
 
 if __name__ == "__main__":

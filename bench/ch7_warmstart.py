@@ -74,12 +74,20 @@ def main() -> None:
         console.print(f"warm start took {time.perf_counter() - start:.0f} s")
         net.load_state_dict(learner.state_dict())
         policy = {"pretrained": NetworkPolicy(net, 0.05, 0)}
-        results["pretrained"] = play(policy, sets, f"{tag}: pretrained", console)
+        results["pretrained"] = play(
+            policy, sets, f"{tag}: pretrained", console, env_kwargs=cfg.env.kwargs
+        )
 
     history = train(cfg, progress=False, before_training=evaluate_pretrained)
     console.print(f"trained {history.env_steps} steps in {time.perf_counter() - start:.0f} s")
     net.load_state_dict(history.final_weights)
-    results["final"] = play({"final": NetworkPolicy(net, 0.05, 0)}, sets, f"{tag}: final", console)
+    results["final"] = play(
+        {"final": NetworkPolicy(net, 0.05, 0)},
+        sets,
+        f"{tag}: final",
+        console,
+        env_kwargs=cfg.env.kwargs,
+    )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         record = {

@@ -304,7 +304,14 @@ def _run_ch7(
         for seed, (cfg, (weights, rec)) in enumerate(zip(configs, trained, strict=True)):
             records.append(rec)
             policy = NetworkPolicy.from_weights(cfg, weights, space, actions, EVAL_EPS, seed)
-            for r in evaluate({"ATTN (ADFQ-TS)": policy}, group, "adfq/ATTN-v0", progress=progress):
+            played = evaluate(
+                {"ATTN (ADFQ-TS)": policy},
+                group,
+                "adfq/ATTN-v0",
+                progress=progress,
+                base_kwargs=cfg.env.kwargs,
+            )
+            for r in played:
                 rows.append({**r, "model_seed": seed})
     if budget > 0:
         rows += evaluate(

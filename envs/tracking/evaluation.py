@@ -273,6 +273,7 @@ def evaluate(
     env_id: str = "adfq/ATTN-v0",
     make_env: Callable[..., Any] | None = None,
     progress: bool = True,
+    base_kwargs: Mapping[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate every method on every set.
 
@@ -282,6 +283,9 @@ def evaluate(
         env_id: gymnasium id of the env variant the policies observe.
         make_env: optional ``make_env(**env_kwargs)`` (default: ``gymnasium.make``).
         progress: show a rich progress bar.
+        base_kwargs: the trained run's env options (``cfg.env.kwargs``), under each set's own:
+            a policy trained on another observation (``side_patch_ahead``) or other obstacles
+            must be played on them, as the evaluator service plays it.
 
     Returns:
         One row per (method, set, episode): method, protocol, set, value, seed and metrics.
@@ -298,7 +302,7 @@ def evaluate(
     with bar:
         for name, policy in methods.items():
             for es in sets:
-                env = build(**es.env_kwargs)
+                env = build(**{**(base_kwargs or {}), **es.env_kwargs})
                 for seed in es.seeds:
                     res = run_episode(env, policy, seed, es.env_kwargs["q_b"])
                     rows.append(

@@ -72,7 +72,7 @@ def final_metric(
     try:
         policy = _policy(cfg, weights, env)
         if cfg.env.id == TRACKING_ENV:
-            return _tracking_metric(policy, episodes)
+            return _tracking_metric(policy, episodes, cfg.env.kwargs)
         returns = []
         for seed in return_seeds(episodes):
             obs, _ = env.reset(seed=seed)
@@ -89,11 +89,17 @@ def final_metric(
     return mean, {"return_mean": mean, "return_sd": sd}
 
 
-def _tracking_metric(policy: Any, episodes: int) -> tuple[float, dict[str, float | None]]:
-    """Mean discovery rate of the four navigation/discovery sets; per-set scores as attrs."""
+def _tracking_metric(
+    policy: Any, episodes: int, env_kwargs: dict[str, Any]
+) -> tuple[float, dict[str, float | None]]:
+    """Mean discovery rate of the four navigation/discovery sets, played on the trial's env
+    options under each set's own; per-set scores as attrs."""
     from envs.tracking.evaluation import evaluate, summarize
 
-    rows = summarize(evaluate({"m": policy}, tracking_sets(episodes), TRACKING_ENV, progress=False))
+    played = evaluate(
+        {"m": policy}, tracking_sets(episodes), TRACKING_ENV, progress=False, base_kwargs=env_kwargs
+    )
+    rows = summarize(played)
     attrs: dict[str, float | None] = {}
     for row in rows:
         for metric, name in (("discovered", "discovery"), ("collisions", "collisions")):

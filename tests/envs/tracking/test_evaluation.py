@@ -96,3 +96,32 @@ def test_evaluate_end_to_end(tmp_path):
     paths = write_results(rows, tmp_path)
     for key in ("episodes_csv", "summary_csv", "table", "fig7_5", "fig7_8", "fig7_10"):
         assert paths[key].exists() and paths[key].stat().st_size > 100
+
+
+class _Recorder:
+    """Stands still and records the options of every env it is reset in."""
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[tuple, bool]] = []
+
+    def reset(self, env) -> None:
+        inner = env.unwrapped
+        self.seen.append((tuple(map(tuple, inner.patch_centres)), inner.freeze_until_seen))
+
+    def act(self, obs) -> int:
+        return 0
+
+
+def test_the_runs_env_options_reach_every_set_under_the_sets_own():
+    """A model trained on another observation is played on it: base_kwargs sit under the set."""
+    from envs.tracking.visitmap import patch_centres
+
+    sets = [s for s in protocol_sets(episodes=1) if s.label == "navigation/train"]
+    sets[0].env_kwargs["episode_len"] = 5
+    recorder = _Recorder()
+    base = {"side_patch_ahead": 5.0, "freeze_until_seen": False}
+    evaluate({"r": recorder}, sets, progress=False, base_kwargs=base)
+    evaluate({"r": recorder}, sets, progress=False)
+    ahead = tuple(map(tuple, patch_centres(5.0)))
+    assert ahead != tuple(map(tuple, patch_centres(0.0)))
+    assert recorder.seen == [(ahead, True), (tuple(map(tuple, patch_centres(0.0))), True)]

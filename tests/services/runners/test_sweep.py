@@ -364,3 +364,22 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_a_tracking_trial_is_scored_on_its_own_env_options() -> None:
+    """A trial that changes the observation (side_patch_ahead) is played on that observation."""
+    from envs.tracking.visitmap import patch_centres
+    from services.runners.sweep.trial import _tracking_metric
+
+    centres: set[tuple] = set()
+
+    class Still:
+        def reset(self, env: Any) -> None:
+            centres.add(tuple(map(tuple, env.unwrapped.patch_centres)))
+
+        def act(self, obs: Any) -> int:
+            return 0
+
+    metric, attrs = _tracking_metric(Still(), 1, {"side_patch_ahead": 5.0})
+    assert centres == {tuple(map(tuple, patch_centres(5.0)))}
+    assert 0.0 <= metric <= 1.0 and "discovery/unseen/discovery" in attrs
