@@ -27,10 +27,12 @@ Observation layout (float32, Box):
   :mod:`envs.tracking.visitmap`) followed by the ``6 N + 2`` features.
 
 Constructor options (all envs): ``num_targets``, ``map_name`` (``"empty"``, ``"train"``,
-``"unseen"``), ``map_size`` (metres, empty maps), ``q`` (true target noise), ``q_b`` (belief
-noise), ``v_max``, ``a2b``/``b2t`` (initial distance ranges), ``blocked`` (None, True, False),
-``p_blocked``, ``freeze_until_seen`` (evaluation), ``episode_len``, ``collision_penalty`` (what
-a step into an obstacle costs in chapter 7's reward, below ``min(0, r)``; 1 as the author's code),
+``"unseen"``), ``obstacle_grow`` (cells added around every obstacle of a random map; 4 makes
+them the size of the author's, see :mod:`envs.tracking.obstacles`), ``map_size`` (metres, empty
+maps), ``q`` (true target noise), ``q_b`` (belief noise), ``v_max``, ``a2b``/``b2t`` (initial
+distance ranges), ``blocked`` (None, True, False), ``p_blocked``, ``freeze_until_seen``
+(evaluation), ``episode_len``, ``collision_penalty`` (what a step into an obstacle costs in
+chapter 7's reward, below ``min(0, r)``; 1 as the author's code),
 ``reward_scale`` (chapter 7's reward, penalty included, times this; 1 as the thesis: a probe of
 how the learners' scale-dependent settings meet |Q| ~ 200), ``render_mode``; ATTN
 also ``side_patch_ahead`` (metres forward of the left/right visit patches' centres, see
@@ -64,7 +66,7 @@ from gymnasium import spaces
 from envs.tracking.agent import ACTIONS, NUM_ACTIONS, TAU, se2_step
 from envs.tracking.belief import KalmanBelief
 from envs.tracking.gridmap import GridMap
-from envs.tracking.obstacles import random_obstacle_map
+from envs.tracking.obstacles import MAX_GROW, random_obstacle_map
 from envs.tracking.sensor import (
     MEAS_COV,
     SENSOR_RANGE,
@@ -132,6 +134,7 @@ class TrackingEnv(gym.Env):
         side_patch_ahead: float = 0.0,
         collision_penalty: float = 1.0,
         reward_scale: float = 1.0,
+        obstacle_grow: int = 0,
         render_mode: str | None = None,
     ) -> None:
         if int(num_targets) < 1:
@@ -168,6 +171,11 @@ class TrackingEnv(gym.Env):
         if not 0.0 < reward_scale <= 100.0:
             raise ValueError(f"reward_scale: must be in (0, 100] (got {reward_scale})")
         self.reward_scale = float(reward_scale)
+        if int(obstacle_grow) != obstacle_grow or not 0 <= obstacle_grow <= MAX_GROW:
+            raise ValueError(
+                f"obstacle_grow: must be an integer in [0, {MAX_GROW}] cells (got {obstacle_grow})"
+            )
+        self.obstacle_grow = int(obstacle_grow)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: must be None or 'rgb_array' (got {render_mode!r})")
         self.render_mode = render_mode
@@ -216,7 +224,7 @@ class TrackingEnv(gym.Env):
             self.map = self._empty_map
             self.map_layout: list[tuple[str, float]] = []
         else:
-            self.map, self.map_layout = random_obstacle_map(rng, self.map_name)
+            self.map, self.map_layout = random_obstacle_map(rng, self.map_name, self.obstacle_grow)
             if blocked is None and self.p_blocked is not None:
                 blocked = bool(rng.random() < self.p_blocked)
         self.target_model = TargetModel(

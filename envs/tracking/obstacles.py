@@ -6,6 +6,10 @@ are our own designs following the descriptions of Fig 7.3. A random map is a 181
 (72.4 m) with border walls and four distinct obstacles of one library at the quadrant
 centres, each rotated by a random multiple of 18 degrees. Everything derives from a numpy
 ``Generator``, so a map is reproducible from its seed.
+
+Our shapes cover 496 cells on average (240-601); the author's training library covers 1 108
+(637-1 608). ``grow`` thickens every shape by a disk of that many cells: 4 gives 1 067
+(640-1 324), the author's scale, for screening what larger obstacles change.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ QUADRANT_CENTRES = ((45, 45), (45, 135), (135, 45), (135, 135))
 """Cells where the four obstacles are centred."""
 
 ROTATION_STEP_DEG = 18.0
+
+MAX_GROW = 5
+"""Largest ``grow`` in cells: every shape keeps 5 free cells to its stamp's edge."""
 
 # Rectangles (row0, row1, col0, col1), half-open, in stamp cells; rows run along x, cols along y.
 _TRAINING: dict[str, list[tuple[int, int, int, int]]] = {
@@ -66,22 +73,39 @@ def _stamp(
     return grid
 
 
-def library(name: str) -> dict[str, np.ndarray]:
+def grow_stamp(stamp: np.ndarray, cells: int) -> np.ndarray:
+    """Dilate a stamp by a disk of radius `cells` (``[S, S]`` bool in, same shape out)."""
+    out = stamp.copy()
+    s = stamp.shape[0]
+    for di in range(-cells, cells + 1):
+        for dj in range(-cells, cells + 1):
+            if di * di + dj * dj > cells * cells:
+                continue
+            src = stamp[max(0, -di) : s - max(0, di), max(0, -dj) : s - max(0, dj)]
+            out[max(0, di) : s - max(0, -di), max(0, dj) : s - max(0, -dj)] |= src
+    return out
+
+
+def library(name: str, grow: int = 0) -> dict[str, np.ndarray]:
     """The obstacle stamps of a library.
 
     Args:
         name: ``"train"`` (8 shapes) or ``"unseen"`` (4 shapes).
+        grow: cells added around every shape (0 to ``MAX_GROW``).
 
     Returns:
         Shape name -> ``[50, 50]`` bool stamp.
 
     Raises:
-        ValueError: for an unknown library name.
+        ValueError: for an unknown library name or a `grow` out of range.
     """
+    if not 0 <= grow <= MAX_GROW:
+        raise ValueError(f"obstacle_grow: must be in [0, {MAX_GROW}] cells (got {grow})")
     shapes = {"train": _TRAINING, "unseen": _UNSEEN}.get(name)
-    if shapes is not None:
-        return {k: _stamp(v, _CARVED.get(k, [])) for k, v in shapes.items()}
-    raise ValueError(f"library: must be 'train' or 'unseen' (got {name!r})")
+    if shapes is None:
+        raise ValueError(f"library: must be 'train' or 'unseen' (got {name!r})")
+    stamps = {k: _stamp(v, _CARVED.get(k, [])) for k, v in shapes.items()}
+    return {k: grow_stamp(v, grow) if grow else v for k, v in stamps.items()}
 
 
 def rotate_stamp(stamp: np.ndarray, angle_deg: float) -> np.ndarray:
@@ -114,21 +138,22 @@ def rotate_stamp(stamp: np.ndarray, angle_deg: float) -> np.ndarray:
 
 
 def random_obstacle_map(
-    rng: np.random.Generator, library_name: str = "train"
+    rng: np.random.Generator, library_name: str = "train", grow: int = 0
 ) -> tuple[GridMap, list[tuple[str, float]]]:
     """Draw a 72.4 m map with four distinct obstacles at the quadrant centres.
 
     Args:
         rng: the source of randomness (the env's ``np_random``).
         library_name: ``"train"`` or ``"unseen"``.
+        grow: cells added around every shape (:func:`library`); the draws do not depend on it.
 
     Returns:
         The map and, per quadrant, ``(shape name, rotation in degrees)``.
 
     Raises:
-        ValueError: for an unknown library name.
+        ValueError: for an unknown library name or a `grow` out of range.
     """
-    lib = library(library_name)
+    lib = library(library_name, grow)
     names = sorted(lib)
     chosen = rng.choice(len(names), size=4, replace=False)
     rotations = rng.integers(0, int(360 / ROTATION_STEP_DEG), size=4) * ROTATION_STEP_DEG

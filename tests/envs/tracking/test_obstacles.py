@@ -44,3 +44,39 @@ def test_random_map_reproducible_and_distinct():
     assert {n for n, _ in lay_u} == set(library("unseen"))
     # Each quadrant centre region holds an obstacle, the corridors between them are free.
     assert gm1.occupied[30:61, 30:61].any() and not gm1.occupied[85:96, 1:-1].any()
+
+
+def test_grown_obstacles_reach_the_authors_area_and_keep_the_draws():
+    """grow=4 thickens every shape to the author's mean area (1 108 cells) on the same layout."""
+    from envs.tracking.obstacles import grow_stamp
+
+    plain, grown = library("train"), library("train", grow=4)
+    assert 1000 < np.mean([s.sum() for s in grown.values()]) < 1150
+    assert np.mean([s.sum() for s in plain.values()]) < 500
+    for name, stamp in plain.items():
+        assert (grown[name] >= stamp).all() and not grown[name][0].any()
+    dot = np.zeros((50, 50), dtype=bool)
+    dot[25, 25] = True
+    disk = grow_stamp(dot, 2)
+    assert disk.sum() == 13 and disk[23, 25] and disk[25, 27] and not disk[23, 23]
+    gm, lay = random_obstacle_map(np.random.default_rng(3), "unseen")
+    gm4, lay4 = random_obstacle_map(np.random.default_rng(3), "unseen", grow=4)
+    assert lay4 == lay and gm4.occupied.sum() > 1.5 * gm.occupied.sum()
+    assert (gm4.occupied >= gm.occupied).all()
+    with pytest.raises(ValueError, match="obstacle_grow"):
+        library("train", grow=6)
+
+
+def test_the_env_grows_its_obstacles_and_names_a_bad_value():
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    plain = gym.make("envs:adfq/ATTN-v0").unwrapped
+    grown = gym.make("envs:adfq/ATTN-v0", obstacle_grow=4).unwrapped
+    plain.reset(seed=5)
+    grown.reset(seed=5)
+    assert plain.map_layout == grown.map_layout
+    assert grown.map.occupied.sum() > plain.map.occupied.sum()
+    with pytest.raises(ValueError, match="obstacle_grow"):
+        gym.make("envs:adfq/ATTN-v0", obstacle_grow=2.5)
