@@ -10,10 +10,14 @@ replay the demonstrations are gone after ~5 000 actor steps; ``--set replay.capa
 keeps them for the whole run (run the same capacity without ``--demos`` as the control).
 
 The demonstrations are cached (``--cache``, keyed by episodes and plan budget), so a screen of
-several variants plans once. The final weights play the chapter-7 sets like ``ch7_clone``.
+several variants plans once. The final weights play the chapter-7 sets like ``ch7_clone``, on
+the run's env options; ``--also-on KEY=VALUE`` plays them a second time with those env options
+changed (e.g. ``obstacle_grow=0``: a model trained among larger obstacles on the usual maps),
+written beside ``--out`` as ``*.also.json``.
 
 Run: ``deploy/venv-run python bench/ch7_demos.py [--demos 40] [--budget 0.1] [--steps 30000]
-[--seed 0] [--eval-episodes 10] [--base-seed 3] [--set section.field=value ...] [--out F.json]``.
+[--seed 0] [--eval-episodes 10] [--base-seed 3] [--set section.field=value ...] [--out F.json]
+[--also-on env_option=value ...]``.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from _ch7_play import ch7_sets, play
 from rich.console import Console
 from tensordict import TensorDict
 
-from adfq.config import load_config
+from adfq.config import load_config, parse_value
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs import env_factory
 from envs.tracking.planner import SearchPlanner
@@ -77,7 +81,20 @@ def main() -> None:
         help="write the summary rows as JSON here (the in-run evaluations and the training "
         "episodes beside)",
     )
+    parser.add_argument(
+        "--also-on",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="play the final weights again with this env option changed",
+    )
     args = parser.parse_args()
+    also_on = {}
+    for item in args.also_on:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            parser.error(f"--also-on {item!r}: expected KEY=VALUE, e.g. obstacle_grow=0")
+        also_on[key.strip()] = parse_value(value)
     torch.set_num_threads(1)
     console = Console()
     overrides = [f"seed={args.seed}", f"learner.total_steps={args.steps}", *args.set]
@@ -109,6 +126,17 @@ def main() -> None:
         args,
         env_kwargs=cfg.env.kwargs,
     )
+    if also_on:
+        changed = ", ".join(f"{k}={v}" for k, v in also_on.items())
+        play(
+            {f"adfq on {changed}": NetworkPolicy(net, 0.05, 0)},
+            sets,
+            f"{title}, played on {changed}",
+            console,
+            None if args.out is None else args.out.with_suffix(".also.json"),
+            args,
+            env_kwargs={**cfg.env.kwargs, **also_on},
+        )
 
 
 if __name__ == "__main__":
