@@ -81,7 +81,7 @@ def main() -> None:
         table.add_column(column, justify="right")
     sets = protocol_sets(args.episodes, args.base_seed, protocols=("navigation", "discovery"))
     for es in sets:
-        env = gym.make("envs:adfq/ATTN-v0", **es.env_kwargs)
+        env = gym.make("envs:adfq/ATTN-v0", **{**cfg.env.kwargs, **es.env_kwargs})
         net = NumpyNetwork.from_config(cfg, env.observation_space.shape, env.action_space.n)
         net.load_state_dict(weights)
         policy = NetworkPolicy(net, eps=0.05, seed=0)

@@ -468,10 +468,11 @@ def render_episode(
     from envs.tracking.render import render_episode as write
 
     chosen: object = policy
+    env_kwargs: dict = {}
     if run_dir is not None:
-        chosen, env = _saved_policy(run_dir, checkpoint)
+        chosen, env, env_kwargs = _saved_policy(run_dir, checkpoint)
     try:
-        result = write(out, env, chosen, seed=seed, every=every)
+        result = write(out, env, chosen, seed=seed, every=every, **env_kwargs)
     except ValueError as err:
         typer.echo(f"render-episode: {err}", err=True)
         raise typer.Exit(2) from err
@@ -479,7 +480,8 @@ def render_episode(
 
 
 def _saved_policy(run_dir: Path, checkpoint: str):
-    """(greedy policy of the run's checkpoint, the run's env id)."""
+    """(greedy policy of the run's checkpoint, the run's env id, its env options): the episode
+    is drawn in the env the run trained in, observation options included."""
     from adfq.policies import NetworkPolicy
     from envs import env_spaces
     from services.runners.evaluate import checkpoint_file, load_weights
@@ -499,7 +501,8 @@ def _saved_policy(run_dir: Path, checkpoint: str):
         raise typer.Exit(2)
     weights, _ = load_weights(path)
     space, num_actions = env_spaces(cfg.env.id, cfg.env.kwargs)
-    return NetworkPolicy.from_weights(cfg, weights, space, num_actions), cfg.env.id
+    policy = NetworkPolicy.from_weights(cfg, weights, space, num_actions)
+    return policy, cfg.env.id, dict(cfg.env.kwargs)
 
 
 @app.command()

@@ -161,3 +161,9 @@ def test_render_episode_draws_the_selected_model_and_says_when_there_is_none(tmp
     second = CliRunner().invoke(app, argv)
     assert second.exit_code == 0 and "no best checkpoint" not in second.output, second.output
     assert (tmp_path / "b" / "episode.gif").stat().st_size > 0
+    # Drawn in the run's env: its 10-step episodes, not the default 100.
+    argv[argv.index("--every") + 1] = "1"
+    argv[-1] = str(tmp_path / "c")
+    third = CliRunner().invoke(app, argv)
+    assert third.exit_code == 0, third.output
+    assert len(list((tmp_path / "c").glob("*.png"))) <= 11, third.output
