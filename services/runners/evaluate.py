@@ -5,9 +5,13 @@
 protocol is the env family's full report (``envs.protocols``; for tracking every chapter-7 set,
 10 episodes each, on the reported tables' seeds, not the live evaluator's, which pick the best
 version). ``--against planner`` / ``--against random`` (repeatable) play the identical
-episodes with the protocol's baselines, one column each (tracking only).
+episodes with the protocol's baselines, one column each (tracking only). The episodes are
+played in the run's env (its ``env.kwargs`` under each set's own); ``--env-option KEY=VALUE``
+(repeatable) changes one of those options, e.g. a model trained among larger obstacles played
+on the usual ones (``obstacle_grow=0``).
 
-Prints a table and writes ``evaluation-<checkpoint>.json`` and ``.md`` into the run folder.
+Prints a table and writes ``evaluation-<checkpoint>.json`` and ``.md`` into the run folder
+(``evaluation-<checkpoint>+<KEY=VALUE,...>`` with env options changed).
 Bad input (no run folder, no config, no checkpoint, a baseline the protocol lacks) is one
 line on stderr and exit 2. Top-level imports stay light so the CLI starts at once.
 """
@@ -113,6 +117,7 @@ def evaluate_run(
     episodes: int | None = None,
     planner_budget: float = 0.5,
     base_seed: int | None = None,
+    env_options: list[str] | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run folder's checkpoint with its protocol's full report (and baselines).
 
@@ -124,6 +129,7 @@ def evaluate_run(
         planner_budget: the planner's seconds per plan.
         base_seed: the tracking sets' seeds (None: ``envs.protocols.REPORT_BASE_SEED``, the
             reported tables' episodes).
+        env_options: ``KEY=VALUE`` changes to the run's env options for these episodes.
 
     Returns:
         The record written to ``evaluation-<checkpoint>.json``.
@@ -144,8 +150,13 @@ def evaluate_run(
         raise _fail(f"--run-dir: {run_dir} is not a folder")
     if not saved.is_file():
         raise _fail(f"--run-dir: {run_dir} has no config.toml (not a run folder)")
+    env_options = list(env_options or [])
+    for option in env_options:
+        key, sep, _ = option.partition("=")
+        if not sep or not key.strip() or "." in key:
+            raise _fail(f"--env-option {option!r}: expected KEY=VALUE, e.g. obstacle_grow=0")
     try:
-        cfg = load_config(saved)
+        cfg = load_config(saved, [f"env.kwargs.{option.strip()}" for option in env_options])
     except ValidationError as err:
         raise _fail(f"{saved}: {format_validation_error(err)}") from err
     except ValueError as err:
@@ -161,6 +172,7 @@ def evaluate_run(
             )
     episodes = episodes or protocol.report_episodes
     path, label = checkpoint_file(run_dir, checkpoint)
+    changed = ",".join(option.strip() for option in env_options)
     try:
         weights, meta = load_weights(path)
     except FileNotFoundError as err:
@@ -201,6 +213,7 @@ def evaluate_run(
         "step": step,
         "episodes": episodes,
         "base_seed": base_seed,
+        "env_options": env_options,
         "cpu_s": round(cpu_s, 3),
         "results": columns,
     }
@@ -215,9 +228,10 @@ def evaluate_run(
     title = (
         f"{cfg.name}: {protocol.name} protocol, {label} checkpoint (version "
         f"{meta.get('version', '-')}, env step {step if step is not None else '-'}), headline "
-        f"{result['headline']}{seeds}"
+        f"{result['headline']}{seeds}{f'; env options changed: {changed}' if changed else ''}"
     )
-    out_json, out_md = RunDir(run_dir).evaluation(label), RunDir(run_dir).evaluation(label, ".md")
+    name = f"{label}+{changed}" if changed else label
+    out_json, out_md = RunDir(run_dir).evaluation(name), RunDir(run_dir).evaluation(name, ".md")
     out_json.write_text(json.dumps(record, indent=1))
     out_md.write_text(f"# {title}\n\n{format_table(columns)}")
     _print_table(title, columns)
@@ -254,6 +268,14 @@ def command(
             "tables'; the live evaluator selects the best version on base_seed 1)",
         ),
     ] = None,
+    env_option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--env-option",
+            help="play in the run's env with this option changed, KEY=VALUE (e.g. "
+            "obstacle_grow=0); repeat",
+        ),
+    ] = None,
 ) -> None:
     """Run the thesis's protocol on a run's checkpoint; print and save the scores."""
-    evaluate_run(run_dir, checkpoint, against, episodes, planner_budget, base_seed)
+    evaluate_run(run_dir, checkpoint, against, episodes, planner_budget, base_seed, env_option)

@@ -93,6 +93,8 @@ def test_evaluate_best_reads_the_evaluator_best_checkpoint(cartpole_run):
         (["--run-dir", "{run}", "--checkpoint", "{missing}/x.safetensors"], "no checkpoint at"),
         (["--run-dir", "{run}", "--checkpoint", "{run}/config.toml"], "does not load"),
         (["--run-dir", "{run}", "--against", "planner"], "tracking runs only"),
+        (["--run-dir", "{run}", "--env-option", "noequals"], "expected KEY=VALUE"),
+        (["--run-dir", "{run}", "--env-option", "bogus=1"], "does not build"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(cartpole_run, tmp_path, args, message):
@@ -128,6 +130,25 @@ def test_against_planner_and_random_play_the_thesis_sets_on_the_reported_seeds(t
     text = (tmp_path / "attn" / "evaluation-latest.md").read_text()
     assert "planner" in text and "random" in text
     assert "1 episodes per set, seeds of protocol_sets(base_seed=0)" in text
+
+
+def test_env_options_change_the_runs_env_for_the_evaluation_and_name_its_files(tmp_path):
+    cfg = load_config(None, ["name=evalgrow"], base="attn")
+    _run_folder(tmp_path / "attn", cfg)
+    argv = ["evaluate", "--run-dir", str(tmp_path / "attn"), "--checkpoint", "latest"]
+    argv += ["--episodes", "1", "--env-option", "obstacle_grow=4"]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "attn" / "evaluation-latest+obstacle_grow=4.json").read_text())
+    assert record["env_options"] == ["obstacle_grow=4"]
+    assert (
+        "env options changed: obstacle_grow=4"
+        in (tmp_path / "attn" / "evaluation-latest+obstacle_grow=4.md").read_text()
+    )
+    assert not (tmp_path / "attn" / "evaluation-latest.json").exists()
+    argv[-1] = "obstacle_grow=9"
+    bad = CliRunner().invoke(app, argv)
+    assert bad.exit_code == 2 and "obstacle_grow: must be an integer in [0, 5]" in bad.output
 
 
 def test_the_live_evaluator_selects_on_other_episodes_than_the_reported_tables():
