@@ -32,7 +32,8 @@ QUADRANT_CENTRES = ((45, 45), (45, 135), (135, 45), (135, 135))
 ROTATION_STEP_DEG = 18.0
 
 MAX_GROW = 5
-"""Largest ``grow`` in cells: every shape keeps 5 free cells to its stamp's edge."""
+"""Largest ``grow`` in cells: every shape lies at least 5 cells inside its stamp, so it stays
+whole."""
 
 # Rectangles (row0, row1, col0, col1), half-open, in stamp cells; rows run along x, cols along y.
 _TRAINING: dict[str, list[tuple[int, int, int, int]]] = {
