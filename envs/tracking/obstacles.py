@@ -14,6 +14,7 @@ Our shapes cover 496 cells on average (240-601); the author's training library c
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -102,11 +103,21 @@ def library(name: str, grow: int = 0) -> dict[str, np.ndarray]:
     """
     if not 0 <= grow <= MAX_GROW:
         raise ValueError(f"obstacle_grow: must be in [0, {MAX_GROW}] cells (got {grow})")
-    shapes = {"train": _TRAINING, "unseen": _UNSEEN}.get(name)
-    if shapes is None:
+    if name not in ("train", "unseen"):
         raise ValueError(f"library: must be 'train' or 'unseen' (got {name!r})")
+    return dict(_built_library(name, grow))
+
+
+@functools.lru_cache(maxsize=16)
+def _built_library(name: str, grow: int) -> dict[str, np.ndarray]:
+    """The stamps of a library, built once per (name, grow) and read-only: every reset of a
+    random map draws from them, and growing them costs about a millisecond."""
+    shapes = _TRAINING if name == "train" else _UNSEEN
     stamps = {k: _stamp(v, _CARVED.get(k, [])) for k, v in shapes.items()}
-    return {k: grow_stamp(v, grow) if grow else v for k, v in stamps.items()}
+    built = {k: grow_stamp(v, grow) if grow else v for k, v in stamps.items()}
+    for stamp in built.values():
+        stamp.flags.writeable = False
+    return built
 
 
 def rotate_stamp(stamp: np.ndarray, angle_deg: float) -> np.ndarray:
