@@ -32,7 +32,7 @@ from _ch7_play import ch7_sets, play
 from rich.console import Console
 from tensordict import TensorDict
 
-from adfq.config import load_config, parse_value
+from adfq.config import load_config
 from adfq.policies import NetworkPolicy, build_eval_network
 from envs import env_factory
 from envs.tracking.planner import SearchPlanner
@@ -89,16 +89,15 @@ def main() -> None:
         help="play the final weights again with this env option changed",
     )
     args = parser.parse_args()
-    also_on = {}
-    for item in args.also_on:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            parser.error(f"--also-on {item!r}: expected KEY=VALUE, e.g. obstacle_grow=0")
-        also_on[key.strip()] = parse_value(value)
     torch.set_num_threads(1)
     console = Console()
     overrides = [f"seed={args.seed}", f"learner.total_steps={args.steps}", *args.set]
-    cfg = load_config(None, overrides, base="attn")
+    also_on = [f"env.kwargs.{item}" for item in args.also_on]
+    try:
+        cfg = load_config(None, overrides, base="attn")
+        other_env = load_config(None, overrides + also_on, base="attn").env.kwargs
+    except ValueError as err:
+        parser.error(str(err))
     prefill = None
     if args.demos:
         start = time.perf_counter()
@@ -126,8 +125,8 @@ def main() -> None:
         args,
         env_kwargs=cfg.env.kwargs,
     )
-    if also_on:
-        changed = ", ".join(f"{k}={v}" for k, v in also_on.items())
+    if args.also_on:
+        changed = ", ".join(args.also_on)
         play(
             {f"adfq on {changed}": NetworkPolicy(net, 0.05, 0)},
             sets,
@@ -135,7 +134,7 @@ def main() -> None:
             console,
             None if args.out is None else args.out.with_suffix(".also.json"),
             args,
-            env_kwargs={**cfg.env.kwargs, **also_on},
+            env_kwargs=other_env,
         )
 
 
