@@ -98,6 +98,13 @@ class AlgoConfig(_Model):
         "sigma_w above the next-state sigma it makes the mean's upward and downward steps "
         "nearly equal (bench/ch7_target_bias.py)",
     )
+    double_estimator: bool = Field(
+        default=False,
+        description="ADFQ: the online network's beliefs at s' weight the mixture components "
+        "of Eq 4.20 (which next action is best) and the target network's give each "
+        "component, as Double DQN selects with one network and evaluates with the other; "
+        "not in the thesis (measured in docs/reproducing.md)",
+    )
     policy: Literal["thompson", "egreedy", "greedy"] = Field(
         default="egreedy", description="behaviour policy; Thompson sampling needs kind='adfq'"
     )
@@ -145,6 +152,10 @@ class AlgoConfig(_Model):
     def _check(self) -> AlgoConfig:
         if self.policy == "thompson" and self.kind != "adfq":
             raise ValueError("policy 'thompson' needs a Q-belief: set kind = 'adfq'")
+        if self.double_estimator and self.kind != "adfq":
+            raise ValueError(
+                "double_estimator is ADFQ's: set kind = 'adfq' (Double DQN is kind = 'double_dqn')"
+            )
         if self.var_ceiling <= self.var_floor:
             raise ValueError(
                 f"var_ceiling ({self.var_ceiling}) must exceed var_floor ({self.var_floor})"

@@ -249,6 +249,45 @@ def _posterior_rows(
 
 
 @_jit
+def _double_posterior_rows(
+    mu, spread, means, spreads, sel_means, sel_spreads, r, g, terminal, noise, var_floor,
+    terminal_var, competitors, out,
+):  # fmt: skip
+    """ADFQ with a double estimator into `out` [B, 3] (mean, rho, sigma; spreads are rho).
+    The selecting beliefs `sel_*` (the online network) decide which next action is the best:
+    their mixture weights w*_b of Eq 4.20. The evaluating beliefs `means`, `spreads` (the
+    target network) give each action's value alone: the Gaussian product of the prior with
+    that action's TD target, (mubar_b, varbar_b) of Eq 4.25-4.26, without the competing
+    targets that carry the max. Small variances make it Double Q-learning's target."""
+    rows, num_actions = means.shape
+    order, t, v, varbar, mubar, logc, mu_star, var_star, log_k, w = _scratch(num_actions)
+    log_w = np.empty(num_actions)
+    for i in range(rows):
+        m, r_i, noise_i = float(mu[i]), float(r[i]), float(noise[i])
+        s = max(math.exp(-2.0 * float(spread[i])), var_floor)
+        if terminal[i]:
+            mean, var = _terminal(m, s, r_i, terminal_var + noise_i)
+        else:
+            g_i = float(g[i])
+            _row_terms(
+                m, s, sel_means[i], sel_spreads[i], True, r_i, g_i, noise_i, var_floor, True,
+                order, t, v, varbar, mubar, logc, competitors,
+            )  # fmt: skip
+            _row_mixture(t, v, mubar, varbar, logc, mu_star, var_star, log_k)
+            for k in range(num_actions):
+                log_w[order[k]] = log_k[k]
+            _row_terms(
+                m, s, means[i], spreads[i], True, r_i, g_i, noise_i, var_floor, False,
+                order, t, v, varbar, mubar, logc, competitors,
+            )  # fmt: skip
+            mean, var = _row_moments(mubar, varbar, log_w, w)
+        var = max(var, var_floor)
+        out[i, 0] = mean
+        out[i, 1] = -0.5 * math.log(var)
+        out[i, 2] = math.sqrt(var)
+
+
+@_jit
 def _fast_log_weights(t, mubar, logc, eps, log_w):
     """log(c_b nu_b) of Eq 4.31: nu_b = eps where mubar_b lies below the largest competing
     target (b+ for b != b+, the second largest for b+), else 1. eps < 0: the limit eps -> 0,
@@ -381,13 +420,22 @@ class _Inputs:
         fast: bool = False,
         eps: float = 0.0,
         competitors: bool = False,
+        select: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> torch.Tensor:
         """The posterior of every row (`_posterior_rows`) in `like`'s dtype and on its device:
         [B, 2] mean and variance, or with `rho` [B, 3] mean, rho and sigma. On the CPU the loop
-        writes a float32 or float64 result in place."""
+        writes a float32 or float64 result in place. `select` (means, rho [B, A], with `rho`
+        only): the beliefs that weight the components (`_double_posterior_rows`)."""
         on_cpu = like.device.type == "cpu"
         dtype = _NUMPY_DTYPES.get(like.dtype, _F64) if on_cpu else _F64
         out = np.empty((self.mu.shape[0], 3 if self.rho else 2), dtype=dtype)
+        if select is not None:
+            _double_posterior_rows(
+                self.mu, self.spread, self.means, self.spreads, select[0], select[1], self.r,
+                self.g, self.terminal, self.noise, self.var_floor, float(terminal_var),
+                bool(competitors), out,
+            )  # fmt: skip
+            return torch.from_numpy(out).to(device=like.device, dtype=like.dtype)
         _posterior_rows(
             self.mu, self.spread, self.means, self.spreads, self.rho, self.r, self.g,
             self.terminal, self.noise, self.var_floor, float(terminal_var), fast,
@@ -485,6 +533,7 @@ def adfq_rho_update(
     terminal_var: float = TERMINAL_VAR,
     var_floor: float = VAR_FLOOR,
     noise_in_competitors: bool = False,
+    select_beliefs: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """`adfq_update` on beliefs as the deep network holds them, (mu, rho = -log sigma)
     (thesis 5.3), with every target of the deep ADFQ loss out of one call.
@@ -494,6 +543,10 @@ def adfq_rho_update(
         next_beliefs: [B, 2A] (mu | rho) of Q(s', b), the packed layout of `QBeliefNet`.
         reward, gamma, terminal, noise_var, terminal_var, var_floor, noise_in_competitors: as
             `adfq_update`; the variances exp(-2 rho) are floored at `var_floor`.
+        select_beliefs: None, or [B, 2A] beliefs of Q(s', b) in the same layout (the online
+            network's): a double estimator, not in the thesis (`_double_posterior_rows`). These
+            beliefs give the mixture weights w*_b of Eq 4.20 (which next action is the best);
+            `next_beliefs` give each action's value alone, (mubar_b, varbar_b) of Eq 4.26.
 
     Returns:
         [B, 3] in the dtype and on the device of `prior`: the posterior's mean, its
@@ -512,7 +565,16 @@ def adfq_rho_update(
         p[:, 0], p[:, 1], nb[:, :a], nb[:, a:], reward, gamma, terminal, noise_var, var_floor,
         rho=True,
     )  # fmt: skip
-    return x.posterior(terminal_var, prior, competitors=noise_in_competitors)
+    select = None
+    if select_beliefs is not None:
+        if tuple(select_beliefs.shape) != tuple(next_beliefs.shape):
+            raise ValueError(
+                f"select_beliefs: expected shape {tuple(next_beliefs.shape)}, "
+                f"got {tuple(select_beliefs.shape)}"
+            )
+        sb = _host(select_beliefs)
+        select = (sb[:, :a], sb[:, a:])
+    return x.posterior(terminal_var, prior, competitors=noise_in_competitors, select=select)
 
 
 def fast_adfq_update(

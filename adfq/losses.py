@@ -73,18 +73,20 @@ def _posterior(
     noise_var: float,
     var_floor: float,
     noise_in_competitors: bool,
+    select_beliefs: torch.Tensor | None,
 ) -> torch.Tensor:
     """``adfq_rho_update`` as a torch operator: the posterior is a numba loop, which Dynamo
     cannot trace, so a compiled loss holds it as one opaque call in its graph."""
     return adfq_rho_update(
         prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor=var_floor,
-        noise_in_competitors=noise_in_competitors,
+        noise_in_competitors=noise_in_competitors, select_beliefs=select_beliefs,
     )  # fmt: skip
 
 
 @_posterior.register_fake
 def _(
-    prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor, noise_in_competitors
+    prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor, noise_in_competitors,
+    select_beliefs,
 ) -> torch.Tensor:
     return prior.new_empty((prior.shape[0], 3))
 
@@ -255,6 +257,9 @@ class ADFQLoss(_TensorTerms, LossModule):
         var_ceiling: the variance ceiling of the target's beliefs.
         noise_in_competitors: sigma_w^2 in the competing-target terms too
             (``adfq.core.adfq_update``).
+        double_estimator: the online network's beliefs at s' weight the posterior's mixture
+            components and the target network's give them (``adfq.core.adfq_rho_update``'s
+            ``select_beliefs``): one more online forward per update, without gradients.
 
     ``forward(td)`` returns a TensorDict with ``loss_mean`` and ``loss_std`` (sum them to
     optimise) and the metrics ``q_mean`` (mean mu(s, a)), ``sigma_mean``, ``target_mean`` and
@@ -292,6 +297,7 @@ class ADFQLoss(_TensorTerms, LossModule):
         huber_delta: float = 1.0,
         var_ceiling: float = 1e4,
         noise_in_competitors: bool = False,
+        double_estimator: bool = False,
     ) -> None:
         super().__init__()
         if loss_on not in ("rho", "sigma"):
@@ -311,6 +317,7 @@ class ADFQLoss(_TensorTerms, LossModule):
         self.noise_var = noise_var
         self.var_floor = var_floor
         self.noise_in_competitors = noise_in_competitors
+        self.double_estimator = double_estimator
         self.loss_on = loss_on
         self.huber_delta = huber_delta
         self.use_prioritized_weights = "auto"
@@ -401,6 +408,10 @@ class ADFQLoss(_TensorTerms, LossModule):
             # One target forward over [s; s'] keeps the cost of the target side to one pass.
             target = packed_beliefs(target_net, torch.cat([obs, next_obs], dim=0))
             target[:, num_actions:].clamp_(self.rho_low, self.rho_high)
+            select = None
+            if self.double_estimator:
+                select = packed_beliefs(self.value_network.module, next_obs)
+                select[:, num_actions:].clamp_(self.rho_low, self.rho_high)
             # [B, 3]: the posterior's mu, rho and sigma, in one call on the network's rho.
             # The operator under compile; called directly (no dispatcher overhead) in eager.
             posterior = _posterior if torch.compiler.is_compiling() else adfq_rho_update
@@ -413,6 +424,7 @@ class ADFQLoss(_TensorTerms, LossModule):
                 self.noise_var,
                 var_floor=self.var_floor,
                 noise_in_competitors=self.noise_in_competitors,
+                select_beliefs=select,
             )
             wanted = post[:, :2]
             host_pred, host_post = pred.detach().cpu().numpy(), post.cpu().numpy()
@@ -597,6 +609,7 @@ def build_loss(cfg: RunConfig, network: nn.Module, num_actions: int) -> LossModu
             huber_delta=algo.huber_delta,
             var_ceiling=algo.var_ceiling,
             noise_in_competitors=algo.noise_in_competitors,
+            double_estimator=algo.double_estimator,
         )
     loss = LeanDQNLoss(network, num_actions, double_dqn=algo.kind == "double_dqn")
     loss.make_value_estimator(gamma=algo.gamma**algo.n_step)

@@ -47,6 +47,8 @@ def test_error_lines_name_field_bound_and_value():
 def test_cross_field_rules():
     with pytest.raises(ValidationError, match="thompson"):
         load_config(None, ["algo.kind=dqn", "algo.policy=thompson"])
+    with pytest.raises(ValidationError, match="double_estimator is ADFQ's"):
+        load_config(None, ["algo.kind=dqn", "algo.double_estimator=true"])
     with pytest.raises(ValueError, match="KEY=VALUE"):
         load_config(None, ["learner.lr"])
 

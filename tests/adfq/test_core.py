@@ -518,3 +518,104 @@ def test_rho_update_is_the_update_on_exp_minus_two_rho(num_actions, dtype):
     torch.testing.assert_close(post, want, rtol=1e-12 if dtype == F64 else 1e-6, atol=0)
     with pytest.raises(ValueError, match="next_beliefs"):
         adfq_rho_update(prior, next_beliefs[:, :-1], reward, 0.99, terminal)
+
+
+def _rho_case(num_actions: int, batch: int, seed: int, log_var: tuple[float, float]):
+    """(prior [B, 2], target beliefs [B, 2A], online beliefs [B, 2A], reward, terminal) with
+    variances 10^log_var, rho = -log sigma."""
+    rng = np.random.default_rng(seed)
+
+    def beliefs(*shape):
+        mean = rng.normal(0.0, 10.0, shape)
+        rho = -0.5 * np.log(10.0 ** rng.uniform(*log_var, shape))
+        return torch.tensor(np.concatenate((mean, rho), axis=-1))
+
+    prior = beliefs(batch, 1)
+    terminal = torch.tensor(rng.random(batch) < 0.25)
+    return (prior, beliefs(batch, num_actions), beliefs(batch, num_actions),
+            torch.tensor(rng.normal(0.0, 3.0, batch)), terminal)  # fmt: skip
+
+
+@pytest.mark.parametrize("num_actions", [2, 7, 18])
+def test_double_estimator_weights_each_actions_own_value_by_the_online_mixture(num_actions):
+    """The posterior is the moment match of each next action's value under the target
+    network alone, the Gaussian product of the prior with N(r + gamma mu_b, gamma^2 var_b +
+    sigma_w^2) (Eq 4.25-4.26), weighted by the online network's w*_b (``adfq_mixture``,
+    Eq 4.20); a terminal row is the plain terminal update."""
+    prior, target, online, reward, terminal = _rho_case(num_actions, 48, 5, (-3.0, 2.0))
+    gamma, noise, a = 0.99, 0.5, num_actions
+    post = adfq_rho_update(
+        prior, target, reward, gamma, terminal, noise, select_beliefs=online
+    )  # fmt: skip
+    prior_var = torch.exp(-2 * prior[:, 1:])
+    target_var = gamma**2 * torch.exp(-2 * target[:, a:]) + noise
+    own_var = prior_var * target_var / (prior_var + target_var)
+    own_mean = own_var * (prior[:, :1] / prior_var + (reward[:, None] + gamma * target[:, :a]) / target_var)
+    _, _, weight = adfq_mixture(
+        prior[:, 0], prior_var[:, 0], online[:, :a], torch.exp(-2 * online[:, a:]), reward,
+        gamma, noise,
+    )  # fmt: skip
+    mean = (weight * own_mean).sum(1)
+    var = (weight * (own_var + (own_mean - mean[:, None]) ** 2)).sum(1)
+    plain = adfq_rho_update(prior, target, reward, gamma, terminal, noise)
+    live = ~terminal
+    torch.testing.assert_close(post[live, 0], mean[live], rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(post[live, 2], var[live].sqrt(), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(post[terminal], plain[terminal], rtol=0, atol=0)
+    assert not torch.allclose(post[live], plain[live])
+
+
+def test_double_estimator_takes_the_value_of_the_action_the_online_network_picks():
+    """Double DQN's decomposition: the target network rates action 0 ten above action 1, the
+    online network (confident) the reverse; the posterior follows the target's value of
+    action 1, ten below the plain update's, which follows the target's max."""
+    sure = -0.5 * math.log(1e-4)
+    prior = torch.tensor([[0.0, -0.5 * math.log(100.0)]], dtype=F64)
+    target = torch.tensor([[10.0, 0.0, sure, sure]], dtype=F64)
+    online = torch.tensor([[0.0, 10.0, sure, sure]], dtype=F64)
+    args = (prior, target, torch.zeros(1, dtype=F64), 1.0, torch.tensor([False]), 0.0)
+    plain = adfq_rho_update(*args)
+    double = adfq_rho_update(*args, select_beliefs=online)
+    assert plain[0, 0] == pytest.approx(10.0, abs=0.01)
+    assert double[0, 0] == pytest.approx(0.0, abs=0.01)
+    with pytest.raises(ValueError, match="select_beliefs"):
+        adfq_rho_update(*args, select_beliefs=online[:, :3])
+
+
+@pytest.mark.parametrize("num_actions", [2, 12, 18])
+def test_double_estimator_small_variance_limit_is_double_q_learning(num_actions):
+    """With tiny next-state variances and a wide prior the target is Double Q-learning's,
+    r + gamma mu_target(s', argmax_b mu_online(s', b)) (Eq 5.2), where the plain update is
+    Q-learning's max over the target network (Theorem 3)."""
+    g = torch.Generator().manual_seed(7)
+    batch, gamma, a = 32, 0.9, num_actions
+    tiny = -0.5 * math.log(1e-8)
+    target = torch.cat((torch.randn(batch, a, dtype=F64, generator=g) * 5,
+                        torch.full((batch, a), tiny, dtype=F64)), dim=1)  # fmt: skip
+    online = torch.cat((torch.randn(batch, a, dtype=F64, generator=g) * 5,
+                        torch.full((batch, a), tiny, dtype=F64)), dim=1)  # fmt: skip
+    prior = torch.stack((torch.zeros(batch, dtype=F64),
+                         torch.full((batch,), -0.5 * math.log(1e6), dtype=F64)), dim=1)  # fmt: skip
+    reward = torch.randn(batch, dtype=F64, generator=g)
+    terminal = torch.zeros(batch, dtype=torch.bool)
+    double = adfq_rho_update(prior, target, reward, gamma, terminal, select_beliefs=online)
+    plain = adfq_rho_update(prior, target, reward, gamma, terminal)
+    picked = target[:, :a].gather(1, online[:, :a].argmax(1, keepdim=True))[:, 0]
+    torch.testing.assert_close(double[:, 0], reward + gamma * picked, rtol=0, atol=1e-4)
+    torch.testing.assert_close(
+        plain[:, 0], reward + gamma * target[:, :a].max(1).values, rtol=0, atol=1e-4
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(2, 18), st.integers(1, 8), st.integers(0, 2**31 - 1),
+    st.tuples(log_var, log_var).map(sorted),
+)  # fmt: skip
+def test_double_estimator_is_finite_for_extreme_inputs(num_actions, batch, seed, log_vars):
+    """Variances 1e-10 .. 1e4 in both networks, 2 to 18 actions, terminal rows: finite, and
+    the posterior variance at or above the floor."""
+    prior, target, online, reward, terminal = _rho_case(num_actions, batch, seed, log_vars)
+    post = adfq_rho_update(prior, target, reward, 0.99, terminal, 1.0, select_beliefs=online)
+    assert torch.isfinite(post).all()
+    assert (post[:, 2] ** 2 >= VAR_FLOOR * 0.999).all()

@@ -105,6 +105,17 @@ def test_compiled_update_matches_eager(kind, net, caplog):
 
 @pytest.mark.slow
 @needs_compile
+def test_compiled_double_estimator_matches_eager(caplog):
+    """``algo.double_estimator`` (an online forward on s' without gradients, the posterior
+    operator's optional selecting beliefs) compiles into the same one graph."""
+    eager, fast, batch = _learners("adfq", "attn", "algo.double_estimator=true")
+    with caplog.at_level(logging.WARNING):
+        _assert_same_update(eager, fast, batch)
+    assert not [r for r in caplog.records if "learner.compile" in r.getMessage()]
+
+
+@pytest.mark.slow
+@needs_compile
 def test_a_compiled_loss_keeps_graphs_of_its_own(caplog):
     """Two losses of one shape but other hyperparameters: the second is not run through the
     first's graph (its guards leave the modules' attributes out)."""

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from adfq.config import load_config
-from adfq.core import adfq_update
+from adfq.core import adfq_rho_update, adfq_update
 from adfq.losses import (
     ADFQLoss,
     build_loss,
@@ -349,3 +349,45 @@ def test_large_margin_loss_raises_the_expert_action_and_lowers_the_best_other():
     values = torch.tensor([[0.0, 1.0, 0.5, -1.0]], requires_grad=True)
     large_margin_loss(values, torch.tensor([2]), margin=0.8).sum().backward()
     assert values.grad.tolist() == [[0.0, 1.0, -1.0, 0.0]]
+
+
+def test_double_estimator_selects_with_the_online_network_at_the_next_state():
+    """``algo.double_estimator``: the ADFQ target takes its mixture weights from the online
+    network's beliefs at s' and its values from the target network's (``adfq_rho_update``'s
+    ``select_beliefs``), rho clipped to the variance bounds in both."""
+    _, net, loss, _ = _setup(extra=["algo.noise_var=1.0", "algo.double_estimator=true"])
+    _, _, plain_loss, _ = _setup(extra=["algo.noise_var=1.0"])
+    g = torch.Generator().manual_seed(9)
+    for p in net.parameters():
+        p.data.normal_(0.0, 0.5, generator=g)
+    plain_loss.load_state_dict(loss.state_dict())
+    target_net = copy.deepcopy(net)
+    target_net.load_state_dict(
+        {k.removeprefix("module."): v for k, v in
+         loss.target_value_network_params.flatten_keys(".").items()}
+    )  # fmt: skip
+    batch = _batch(6, terminated=torch.rand(B, generator=g) < 0.3)
+    td = transition_tensordict(batch)
+    out = loss(td)
+    with torch.no_grad():
+        bounds = (loss.rho_low, loss.rho_high)
+        beliefs = torch.cat(target_net(batch["observation"]), dim=1)
+        beliefs[:, A:] = beliefs[:, A:].clamp(*bounds)
+        index = batch["action"][:, None] + torch.tensor([0, A])
+        next_target = torch.cat(target_net(batch["next_observation"]), dim=1)
+        next_target[:, A:] = next_target[:, A:].clamp(*bounds)
+        next_online = torch.cat(net(batch["next_observation"]), dim=1)
+        next_online[:, A:] = next_online[:, A:].clamp(*bounds)
+        post = adfq_rho_update(
+            beliefs.gather(1, index), next_target, batch["reward"], loss.gamma,
+            batch["terminated"], loss.noise_var, var_floor=loss.var_floor,
+            select_beliefs=next_online,
+        )  # fmt: skip
+        pred = torch.cat(net(batch["observation"]), dim=1).gather(1, index)
+    torch.testing.assert_close(out["target_mean"], post[:, 0].mean())
+    torch.testing.assert_close(out["target_sigma_mean"], post[:, 2].mean())
+    torch.testing.assert_close(td["td_error"], (pred - post[:, :2]).abs().sum(1))
+    plain = plain_loss(transition_tensordict(batch))
+    assert not torch.isclose(plain["target_mean"], out["target_mean"])
+    (out["loss_mean"] + out["loss_std"]).backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
