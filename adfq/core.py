@@ -27,6 +27,12 @@ in numpy too. A CUDA learner pays one small copy to the host and back per update
 `fast_adfq_update` is Fast ADFQ (Eq 4.31): the same IVW components mubar_b,
 varbar_b, weighted by c_b * nu_b instead of the peak heights k*_b.
 
+`adfq_rho_update(..., select_beliefs=...)` is a double estimator, not in the thesis: one
+network's beliefs (the online one's) give the weights w*_b of Eq 4.20, which next action is
+the best; the other's (the target's) give each action's value alone, (mubar_b, varbar_b) of
+Eq 4.26, without the competing targets that carry the max. Its small-variance limit is Double
+Q-learning's target, as the plain update's is Q-learning's (Theorem 3).
+
 Decisions on edge cases (not all are in the thesis):
 - All arithmetic runs in float64 whatever the input dtype; results are cast
   back. Ties between TD targets keep action order (a stable sort). Log-weights

@@ -87,7 +87,7 @@ def _posterior(
 def _(
     prior, next_beliefs, reward, gamma, terminated, noise_var, var_floor, noise_in_competitors,
     select_beliefs,
-) -> torch.Tensor:
+) -> torch.Tensor:  # fmt: skip
     return prior.new_empty((prior.shape[0], 3))
 
 

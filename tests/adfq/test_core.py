@@ -550,7 +550,8 @@ def test_double_estimator_weights_each_actions_own_value_by_the_online_mixture(n
     prior_var = torch.exp(-2 * prior[:, 1:])
     target_var = gamma**2 * torch.exp(-2 * target[:, a:]) + noise
     own_var = prior_var * target_var / (prior_var + target_var)
-    own_mean = own_var * (prior[:, :1] / prior_var + (reward[:, None] + gamma * target[:, :a]) / target_var)
+    td_target = reward[:, None] + gamma * target[:, :a]
+    own_mean = own_var * (prior[:, :1] / prior_var + td_target / target_var)
     _, _, weight = adfq_mixture(
         prior[:, 0], prior_var[:, 0], online[:, :a], torch.exp(-2 * online[:, a:]), reward,
         gamma, noise,
