@@ -100,10 +100,10 @@ class AlgoConfig(_Model):
     )
     double_estimator: bool = Field(
         default=False,
-        description="ADFQ: the online network's beliefs at s' weight the mixture components "
-        "of Eq 4.20 (which next action is best) and the target network's give each "
-        "component, as Double DQN selects with one network and evaluates with the other; "
-        "not in the thesis (measured in docs/reproducing.md)",
+        description="ADFQ with a double estimator: the online network's beliefs at s' give "
+        "the mixture weights of Eq 4.20 (which next action is best), the target network's "
+        "each action's value alone (Eq 4.26), as Double DQN selects with one network and "
+        "evaluates with the other; not in the thesis, screened in docs/reproducing.md",
     )
     policy: Literal["thompson", "egreedy", "greedy"] = Field(
         default="egreedy", description="behaviour policy; Thompson sampling needs kind='adfq'"

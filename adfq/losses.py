@@ -257,8 +257,8 @@ class ADFQLoss(_TensorTerms, LossModule):
         var_ceiling: the variance ceiling of the target's beliefs.
         noise_in_competitors: sigma_w^2 in the competing-target terms too
             (``adfq.core.adfq_update``).
-        double_estimator: the online network's beliefs at s' weight the posterior's mixture
-            components and the target network's give them (``adfq.core.adfq_rho_update``'s
+        double_estimator: the online network's beliefs at s' give the mixture weights, the
+            target network's each action's value (``adfq.core.adfq_rho_update``'s
             ``select_beliefs``): one more online forward per update, without gradients.
 
     ``forward(td)`` returns a TensorDict with ``loss_mean`` and ``loss_std`` (sum them to
