@@ -289,6 +289,17 @@ class LearnerConfig(_Model):
     """The learner: optimiser, batches, schedule, target network, publishing, checkpoints."""
 
     lr: float = Field(default=1e-3, gt=0.0, le=1.0, description="Adam learning rate")
+    lr_end: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=1.0,
+        description="unset: lr throughout; else the Adam step falls linearly from lr to lr_end "
+        "over the first lr_decay_updates updates and stays there (a function of the update "
+        "count, so a resumed learner continues the schedule)",
+    )
+    lr_decay_updates: int = Field(
+        default=30_000, ge=1, description="updates over which lr falls to lr_end"
+    )
     batch_size: int = Field(default=32, ge=1, le=65_536, description="minibatch size")
     train_freq: int = Field(
         default=1,

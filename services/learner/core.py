@@ -141,6 +141,7 @@ class LearnerCore:
         # 0.3 ms of a 12 ms ATTN update) is made only when the norm is clipped.
         if clip > 0 and metrics.pop("_clip_scale") != 1.0:
             torch._foreach_mul_(grads, scale)
+        self.optimizer.param_groups[0]["lr"] = self.learning_rate()
         self._adam_step()
         self.target_updater.step()
         if versions is not None:
@@ -153,6 +154,15 @@ class LearnerCore:
         metrics["step"] = self.step
         metrics["version"] = self.version
         return metrics, priorities.float().cpu()
+
+    def learning_rate(self) -> float:
+        """The Adam step of the next update: ``learner.lr``, or with ``learner.lr_end`` the
+        linear fall from lr to lr_end over ``learner.lr_decay_updates`` updates."""
+        learner = self.cfg.learner
+        if learner.lr_end is None:
+            return learner.lr
+        done = min(self.step / learner.lr_decay_updates, 1.0)
+        return learner.lr + done * (learner.lr_end - learner.lr)
 
     def _adam_step(self) -> None:
         """``self.optimizer.step()`` through torch's functional Adam on the optimiser's own

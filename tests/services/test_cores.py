@@ -276,6 +276,46 @@ def test_learner_checkpoint_resume_continues_exactly(tmp_path, kind):
         LearnerCore(wrong, actor.observation_space, actor.num_actions).restore(path)
 
 
+def test_a_falling_learning_rate_is_applied_per_update_and_resumes_with_the_count(tmp_path):
+    """``learner.lr_end``: the Adam step each update uses falls linearly from lr to lr_end over
+    ``lr_decay_updates`` updates, then stays; a restored learner continues it exactly, and the
+    weights move less than under the constant step from the same start."""
+    falling = ["learner.lr=1e-2", "learner.lr_end=1e-3", "learner.lr_decay_updates=4"]
+    cfg, constant_cfg = _cfg(*falling), _cfg("learner.lr=1e-2")
+    actor = ActorCore(cfg, 0, incarnation=0)
+    learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
+    constant = LearnerCore(constant_cfg, actor.observation_space, actor.num_actions)
+    replay = ReplayCore(cfg.replay, seed=0)
+    for _ in range(60):
+        replay.add(actor.step_envs())
+    batches = [replay.sample(16)[0] for _ in range(8)]
+    used = []
+    for batch in batches[:3]:
+        used.append(learner.learning_rate())
+        learner.update(batch)
+        assert learner.optimizer.param_groups[0]["lr"] == used[-1]
+        constant.update(batch)
+    assert used == pytest.approx([1e-2, 1e-2 - 2.25e-3, 1e-2 - 4.5e-3])
+    assert constant.learning_rate() == 1e-2
+    path = learner.checkpoint(tmp_path / "learner.safetensors")
+    resumed = LearnerCore(cfg, actor.observation_space, actor.num_actions)
+    resumed.restore(path)
+    assert resumed.learning_rate() == learner.learning_rate() == pytest.approx(1e-2 - 6.75e-3)
+    for batch in batches[3:]:
+        assert learner.update(batch)[0] == resumed.update(batch)[0]
+    assert learner.learning_rate() == resumed.learning_rate() == pytest.approx(1e-3)
+    for key, value in learner.state_dict().items():
+        assert torch.equal(value, resumed.state_dict()[key]), key
+    start = LearnerCore(cfg, actor.observation_space, actor.num_actions).state_dict()
+    for batch in batches[3:]:
+        constant.update(batch)
+    moved = {
+        name: sum(float((net[k] - start[k]).abs().sum()) for k in start)
+        for name, net in (("falling", learner.state_dict()), ("constant", constant.state_dict()))
+    }
+    assert moved["falling"] < moved["constant"]
+
+
 @pytest.mark.parametrize("kind", ["adfq", "dqn"])
 def test_a_non_finite_loss_names_the_update_and_the_keys_and_is_not_applied(kind):
     cfg = _cfg(f"algo.kind={kind}")
