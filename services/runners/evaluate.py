@@ -11,7 +11,8 @@ played in the run's env (its ``env.kwargs`` under each set's own); ``--env-optio
 on the usual ones (``obstacle_grow=0``).
 
 Prints a table and writes ``evaluation-<checkpoint>.json`` and ``.md`` into the run folder
-(``evaluation-<checkpoint>+<KEY=VALUE,...>`` with env options changed).
+(``evaluation-<checkpoint>+<KEY=VALUE,...>`` with env options changed or other episodes than
+the reported tables', ``base_seed=N``, so a side evaluation never overwrites the reported one).
 Bad input (no run folder, no config, no checkpoint, a baseline the protocol lacks, an env
 option that is not KEY=VALUE or that the env refuses) is one line on stderr and exit 2.
 Top-level imports stay light so the CLI starts at once.
@@ -231,7 +232,10 @@ def evaluate_run(
         f"{meta.get('version', '-')}, env step {step if step is not None else '-'}), headline "
         f"{result['headline']}{seeds}{f'; env options changed: {changed}' if changed else ''}"
     )
-    name = f"{label}+{changed.replace('/', '_')}" if changed else label
+    tags = [changed.replace("/", "_")] if changed else []
+    if base_seed != REPORT_BASE_SEED:
+        tags.append(f"base_seed={base_seed}")
+    name = "+".join([label, ",".join(tags)]) if tags else label
     out_json, out_md = RunDir(run_dir).evaluation(name), RunDir(run_dir).evaluation(name, ".md")
     out_json.write_text(json.dumps(record, indent=1))
     out_md.write_text(f"# {title}\n\n{format_table(columns)}")

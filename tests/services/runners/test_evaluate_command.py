@@ -146,6 +146,16 @@ def test_env_options_change_the_runs_env_for_the_evaluation_and_name_its_files(t
         in (tmp_path / "attn" / "evaluation-latest+obstacle_grow=4.md").read_text()
     )
     assert not (tmp_path / "attn" / "evaluation-latest.json").exists()
+    other = CliRunner().invoke(app, [*argv, "--base-seed", "3"])
+    assert other.exit_code == 0, other.output
+    name = "evaluation-latest+obstacle_grow=4,base_seed=3.json"
+    assert json.loads((tmp_path / "attn" / name).read_text())["base_seed"] == 3
+    assert (
+        json.loads((tmp_path / "attn" / "evaluation-latest+obstacle_grow=4.json").read_text())[
+            "base_seed"
+        ]
+        == REPORT_BASE_SEED
+    )  # the reported evaluation is left as it was
     argv[-1] = "obstacle_grow=9"
     bad = CliRunner().invoke(app, argv)
     assert bad.exit_code == 2 and "obstacle_grow: must be an integer in [0, 5]" in bad.output
