@@ -2,7 +2,7 @@
 
 The protocol plays a model epsilon-greedy on its means (the author's ``test_eps`` 0.05; the
 thesis is silent). Training acted by Thompson sampling, and it found far targets in 27-53 % of
-episodes. This plays the same checkpoints on the same chapter-7 sets both ways, so the two
+episodes. This plays the same checkpoints on the same chapter-7 sets three ways, so the
 columns differ only in the action rule: epsilon-greedy on mu (the protocol), Thompson sampling
 with a draw per action (the training policy), and with one draw shared by all actions (the
 author's). If sampling finds more far targets, the beliefs hold a search that the mean alone
@@ -74,40 +74,68 @@ def main() -> None:
     console = Console()
     sets = ch7_sets(args.episodes, args.base_seed)
     records = []
-    table = Table(title=f"{args.checkpoint} checkpoints, {args.episodes} episodes per set, "
-                  f"protocol_sets(base_seed={args.base_seed})")  # fmt: skip
-    for column in ("run", "policy", "in-sight J", "nav train/unseen", "disc train/unseen",
-                   "mean disc.", "collisions (nav, train)"):  # fmt: skip
+    table = Table(
+        title=f"{args.checkpoint} checkpoints, {args.episodes} episodes per set, "
+        f"protocol_sets(base_seed={args.base_seed})"
+    )
+    for column in (
+        "run",
+        "policy",
+        "in-sight J",
+        "nav train/unseen",
+        "disc train/unseen",
+        "mean disc.",
+        "collisions (nav, train)",
+    ):
         table.add_column(column, justify="right")
     for run_dir in args.run_dir:
         cfg, methods, version = methods_of(run_dir, args.checkpoint)
-        rows = summarize(evaluate(methods, sets, cfg.env.id, progress=False,
-                                  base_kwargs=cfg.env.kwargs))  # fmt: skip
+        rows = summarize(
+            evaluate(methods, sets, cfg.env.id, progress=False, base_kwargs=cfg.env.kwargs)
+        )
         for name in methods:
             by_set = {r["set"]: r for r in rows if r["method"] == name}
-            found = [by_set[s]["discovered"] for s in
-                     ("navigation/train", "navigation/unseen", "discovery/train",
-                      "discovery/unseen")]  # fmt: skip
+            found = [
+                by_set[s]["discovered"]
+                for s in (
+                    "navigation/train",
+                    "navigation/unseen",
+                    "discovery/train",
+                    "discovery/unseen",
+                )
+            ]
             record = {
-                "run": str(run_dir), "version": version, "policy": name,
+                "run": str(run_dir),
+                "version": version,
+                "policy": name,
                 "in_sight_J_bar": by_set["in-sight/q=0.02"]["J_bar"],
-                "found": found, "mean_discovery": float(np.mean(found)),
+                "found": found,
+                "mean_discovery": float(np.mean(found)),
                 "collisions": by_set["navigation/train"]["collisions"],
-            }  # fmt: skip
+            }
             records.append(record)
             table.add_row(
-                run_dir.name, name, f"{record['in_sight_J_bar']:.2f}",
-                f"{found[0]:.0%} / {found[1]:.0%}", f"{found[2]:.0%} / {found[3]:.0%}",
-                f"{record['mean_discovery']:.2f}", f"{record['collisions']:.1f}",
-            )  # fmt: skip
+                run_dir.name,
+                name,
+                f"{record['in_sight_J_bar']:.2f}",
+                f"{found[0]:.0%} / {found[1]:.0%}",
+                f"{found[2]:.0%} / {found[3]:.0%}",
+                f"{record['mean_discovery']:.2f}",
+                f"{record['collisions']:.1f}",
+            )
         console.print(f"{run_dir}: v{version} played")
     console.print(table)
     for name in dict.fromkeys(r["policy"] for r in records):
         mine = [r["mean_discovery"] for r in records if r["policy"] == name]
         console.print(f"{name}: mean disc. {np.mean(mine):.3f} over {len(mine)} models")
     if args.out is not None:
-        args.out.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                        "rows": records}, indent=1, default=float))  # fmt: skip
+        args.out.write_text(
+            json.dumps(
+                {"args": {k: str(v) for k, v in vars(args).items()}, "rows": records},
+                indent=1,
+                default=float,
+            )
+        )
 
 
 if __name__ == "__main__":
