@@ -187,6 +187,14 @@ def _cfg(*extra: str):
     )
 
 
+def _filled_replay(cfg, actor: ActorCore, steps: int) -> ReplayCore:
+    """A replay holding ``steps`` env steps of ``actor`` (its untrained policy)."""
+    replay = ReplayCore(cfg.replay, seed=0)
+    for _ in range(steps):
+        replay.add(actor.step_envs())
+    return replay
+
+
 def test_actor_seeding_messages_and_weights():
     cfg = _cfg()
     a, b, other = (
@@ -250,9 +258,7 @@ def test_learner_checkpoint_resume_continues_exactly(tmp_path, kind):
     actor = ActorCore(cfg, 0, incarnation=0)
     learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
     actor.set_weights(learner.state_dict(), learner.version)
-    replay = ReplayCore(cfg.replay, seed=0)
-    for _ in range(60):
-        replay.add(actor.step_envs())
+    replay = _filled_replay(cfg, actor, 60)
     batches = [replay.sample(16)[0] for _ in range(10)]
     for batch in batches[:5]:
         learner.update(batch)
@@ -285,9 +291,7 @@ def test_a_falling_learning_rate_is_applied_per_update_and_resumes_with_the_coun
     actor = ActorCore(cfg, 0, incarnation=0)
     learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
     constant = LearnerCore(constant_cfg, actor.observation_space, actor.num_actions)
-    replay = ReplayCore(cfg.replay, seed=0)
-    for _ in range(60):
-        replay.add(actor.step_envs())
+    replay = _filled_replay(cfg, actor, 60)
     batches = [replay.sample(16)[0] for _ in range(8)]
     used = []
     for batch in batches[:3]:
@@ -321,9 +325,7 @@ def test_a_non_finite_loss_names_the_update_and_the_keys_and_is_not_applied(kind
     cfg = _cfg(f"algo.kind={kind}")
     actor = ActorCore(cfg, 0, incarnation=0)
     learner = LearnerCore(cfg, actor.observation_space, actor.num_actions)
-    replay = ReplayCore(cfg.replay, seed=0)
-    for _ in range(40):
-        replay.add(actor.step_envs())
+    replay = _filled_replay(cfg, actor, 40)
     learner.update(replay.sample(16)[0])
     batch = replay.sample(16)[0]
     batch["next", "reward"][0] = float("nan")
@@ -342,9 +344,7 @@ def test_an_auxiliary_loss_joins_the_update_and_is_reported():
     actor = ActorCore(cfg, 0, incarnation=0)
     plain = LearnerCore(cfg, actor.observation_space, actor.num_actions)
     extra = LearnerCore(cfg, actor.observation_space, actor.num_actions)
-    replay = ReplayCore(cfg.replay, seed=0)
-    for _ in range(40):
-        replay.add(actor.step_envs())
+    replay = _filled_replay(cfg, actor, 40)
     batch = replay.sample(16)[0]
     probe = torch.zeros(1, *actor.observation_space.shape)
     extra.auxiliary_loss = lambda: (extra.net(probe)[0] - 1.0).pow(2).sum()
